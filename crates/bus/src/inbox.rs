@@ -1,0 +1,292 @@
+//! A node's merged, ordered input queue.
+//!
+//! Every subscription of a node feeds one queue, so inputs keep the order zenoh delivered them in.
+//! Payloads are decoded in the zenoh callback; failures are counted and logged there and never
+//! reach the node. Each inbox also follows the replayer's clock: when a tick reaches the front of
+//! the queue, every input before it has been processed, so the inbox publishes the node's
+//! progress mark itself (lockstep pacing needs nothing from the node's code).
+
+use std::collections::VecDeque;
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use egovox_proto::{Named, topics, v1};
+use zenoh::bytes::ZBytes;
+
+use crate::{BusError, Event, Meta, NodeContext, Pace, Qos, Queue, zerr};
+
+/// One decoded input with where and when it came from.
+#[derive(Debug, Clone)]
+pub struct Received<E> {
+    /// Topic suffix (key without the namespace).
+    pub topic: String,
+    /// Log time from the attachment, when the publisher set one.
+    pub log_time_ns: Option<u64>,
+    pub value: E,
+}
+
+/// An undecoded sample, for nodes that forward bytes (the recorder).
+#[derive(Debug, Clone)]
+pub struct RawSample {
+    pub topic: String,
+    /// Protobuf message name from the zenoh encoding's schema, if any.
+    pub message_type: Option<String>,
+    pub log_time_ns: Option<u64>,
+    pub payload: ZBytes,
+}
+
+/// What `Inbox::next` yields.
+#[derive(Debug)]
+pub enum Input<E> {
+    Message(Received<E>),
+    /// The replayer reached the end of its recording; progress for it is already reported.
+    EndOfStream(v1::ReplayClock),
+}
+
+enum Item<E> {
+    Msg { sub: usize, received: Received<E> },
+    Tick(v1::ReplayClock),
+}
+
+struct Shared<E> {
+    queue: Mutex<VecDeque<Item<E>>>,
+    per_sub: Mutex<Vec<usize>>,
+    notify: tokio::sync::Notify,
+}
+
+impl<E> Shared<E> {
+    fn push(&self, sub: usize, item: Item<E>, queue: Queue, ctx_stats: &crate::NodeStats, topic: &str) {
+        let mut q = self.queue.lock().unwrap_or_else(|p| p.into_inner());
+        let mut counts = self.per_sub.lock().unwrap_or_else(|p| p.into_inner());
+        if let Queue::LatestWins(cap) = queue
+            && counts[sub] >= cap.max(1)
+        {
+            // Drop this subscription's oldest queued item.
+            let pos = q.iter().position(|it| match it {
+                Item::Msg { sub: s, .. } => *s == sub,
+                Item::Tick(_) => sub == 0,
+            });
+            if let Some(pos) = pos {
+                q.remove(pos);
+                counts[sub] -= 1;
+                ctx_stats.count(topic, Event::Dropped, 0);
+            }
+        }
+        counts[sub] += 1;
+        q.push_back(item);
+        drop(counts);
+        drop(q);
+        self.notify.notify_one();
+    }
+
+    fn pop(&self) -> Option<Item<E>> {
+        let mut q = self.queue.lock().unwrap_or_else(|p| p.into_inner());
+        let item = q.pop_front()?;
+        let sub = match &item {
+            Item::Msg { sub, .. } => *sub,
+            Item::Tick(_) => 0,
+        };
+        let mut counts = self.per_sub.lock().unwrap_or_else(|p| p.into_inner());
+        counts[sub] = counts[sub].saturating_sub(1);
+        Some(item)
+    }
+}
+
+/// The merged input queue of one node. Subscription 0 is the replay clock.
+pub struct Inbox<E> {
+    ctx: NodeContext,
+    shared: Arc<Shared<E>>,
+    subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    processing_since: Option<Instant>,
+    messages: u64,
+}
+
+impl<E: Send + 'static> Inbox<E> {
+    pub(crate) async fn new(ctx: NodeContext) -> Result<Self, BusError> {
+        let shared = Arc::new(Shared {
+            queue: Mutex::new(VecDeque::new()),
+            per_sub: Mutex::new(Vec::new()),
+            notify: tokio::sync::Notify::new(),
+        });
+        let mut inbox = Self { ctx, shared, subscribers: Vec::new(), processing_since: None, messages: 0 };
+        // Ticks are never dropped in lockstep; in realtime only the newest one matters.
+        let clock_queue = match inbox.ctx.pace() {
+            Pace::Lockstep => Queue::Fifo,
+            Pace::Realtime => Queue::LatestWins(1),
+        };
+        inbox
+            .add_subscription(topics::REPLAY_CLOCK, clock_queue, |_topic, _meta, payload| {
+                prost::Message::decode(payload).map(Item::Tick).map_err(|e| e.to_string())
+            })
+            .await?;
+        Ok(inbox)
+    }
+
+    /// Subscribes to `{ns}/{pattern}` (zenoh wildcards allowed) with the node's pace QoS, decoding
+    /// each sample as `M` and wrapping it with `wrap`.
+    pub async fn subscribe<M: Named>(
+        &mut self,
+        pattern: &str,
+        wrap: impl Fn(M) -> E + Send + Sync + 'static,
+    ) -> Result<(), BusError> {
+        let queue = Qos::for_pace(self.ctx.pace()).queue;
+        self.subscribe_with(pattern, queue, wrap).await
+    }
+
+    /// Like [`Inbox::subscribe`] with an explicit queue policy.
+    pub async fn subscribe_with<M: Named>(
+        &mut self,
+        pattern: &str,
+        queue: Queue,
+        wrap: impl Fn(M) -> E + Send + Sync + 'static,
+    ) -> Result<(), BusError> {
+        let sub = self.subscribers.len();
+        self.add_subscription(pattern, queue, move |topic, meta, payload| {
+            M::decode(payload)
+                .map(|m| Item::Msg {
+                    sub,
+                    received: Received { topic: topic.to_string(), log_time_ns: meta, value: wrap(m) },
+                })
+                .map_err(|e| format!("{}: {e}", M::FULL_NAME))
+        })
+        .await
+    }
+
+    /// Subscribes without decoding.
+    pub async fn subscribe_raw(
+        &mut self,
+        pattern: &str,
+        queue: Queue,
+        wrap: impl Fn(RawSample) -> E + Send + Sync + 'static,
+    ) -> Result<(), BusError> {
+        let sub = self.subscribers.len();
+        let key = self.ctx.bus().key(pattern);
+        let shared = self.shared.clone();
+        let stats = self.ctx.stats().clone();
+        let bus = self.ctx.bus().clone();
+        self.per_sub_push();
+        let session = bus.session().clone();
+        let subscriber = session
+            .declare_subscriber(key.clone())
+            .callback(move |sample| {
+                let topic = bus.suffix(sample.key_expr().as_str()).to_string();
+                stats.count(&topic, Event::Received, sample.payload().len());
+                // Display form is `application/protobuf;egovox.v1.CameraFrame`.
+                let message_type =
+                    sample.encoding().to_string().split_once(';').map(|(_, schema)| schema.to_string());
+                let log_time_ns = sample.attachment().and_then(|a| Meta::decode(&a.to_bytes()));
+                let raw = RawSample {
+                    topic: topic.clone(),
+                    message_type,
+                    log_time_ns: log_time_ns.map(|m| m.log_time_ns),
+                    payload: sample.payload().clone(),
+                };
+                let item = Item::Msg {
+                    sub,
+                    received: Received { topic: topic.clone(), log_time_ns: raw.log_time_ns, value: wrap(raw) },
+                };
+                shared.push(sub, item, queue, &stats, &topic);
+            })
+            .await
+            .map_err(zerr(format!("declare subscriber {key}")))?;
+        self.subscribers.push(subscriber);
+        Ok(())
+    }
+
+    fn per_sub_push(&self) {
+        self.shared.per_sub.lock().unwrap_or_else(|p| p.into_inner()).push(0);
+    }
+
+    async fn add_subscription(
+        &mut self,
+        pattern: &str,
+        queue: Queue,
+        decode: impl Fn(&str, Option<u64>, &[u8]) -> Result<Item<E>, String> + Send + Sync + 'static,
+    ) -> Result<(), BusError> {
+        let sub = self.subscribers.len();
+        let key = self.ctx.bus().key(pattern);
+        let shared = self.shared.clone();
+        let stats = self.ctx.stats().clone();
+        let node = self.ctx.name().to_string();
+        let bus = self.ctx.bus().clone();
+        self.per_sub_push();
+        let session = bus.session().clone();
+        let subscriber = session
+            .declare_subscriber(key.clone())
+            .callback(move |sample| {
+                let topic = bus.suffix(sample.key_expr().as_str());
+                let payload = sample.payload().to_bytes();
+                stats.count(topic, Event::Received, payload.len());
+                let meta = sample.attachment().and_then(|a| Meta::decode(&a.to_bytes())).map(|m| m.log_time_ns);
+                match decode(topic, meta, &payload) {
+                    Ok(item) => shared.push(sub, item, queue, &stats, topic),
+                    Err(error) => {
+                        stats.count(topic, Event::DecodeError, 0);
+                        if let Some(suppressed) = stats.should_warn(&format!("decode:{topic}")) {
+                            tracing::warn!(node = %node, topic, bytes = payload.len(), suppressed, %error, "malformed payload dropped");
+                        }
+                    }
+                }
+            })
+            .await
+            .map_err(zerr(format!("declare subscriber {key}")))?;
+        self.subscribers.push(subscriber);
+        Ok(())
+    }
+
+    /// Next input in arrival order; `None` once shutdown is requested and the queue is drained.
+    /// Calling it again means the previous input is fully processed (its latency is recorded).
+    pub async fn next(&mut self) -> Option<Input<E>> {
+        if let Some(t) = self.processing_since.take() {
+            self.ctx.stats().record_latency(t.elapsed());
+        }
+        loop {
+            match self.shared.pop() {
+                Some(Item::Msg { received, .. }) => {
+                    self.messages += 1;
+                    self.processing_since = Some(Instant::now());
+                    return Some(Input::Message(received));
+                }
+                Some(Item::Tick(clock)) => {
+                    if let Err(e) =
+                        self.ctx.report_progress(clock.log_time_ns, self.messages, clock.end_of_stream).await
+                    {
+                        tracing::warn!(node = %self.ctx.name(), error = %e, "progress not published");
+                    }
+                    if clock.end_of_stream {
+                        return Some(Input::EndOfStream(clock));
+                    }
+                }
+                None => {
+                    if self.ctx.is_shutdown() {
+                        return None;
+                    }
+                    let token = self.ctx.shutdown_token().clone();
+                    tokio::select! {
+                        _ = self.shared.notify.notified() => {}
+                        _ = token.cancelled() => {}
+                    }
+                }
+            }
+        }
+    }
+
+    /// Number of inputs waiting.
+    pub fn len(&self) -> usize {
+        self.shared.queue.lock().unwrap_or_else(|p| p.into_inner()).len()
+    }
+
+    /// True when nothing is waiting.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Stops receiving: undeclares every subscription. Queued inputs can still be drained.
+    pub async fn close(&mut self) {
+        for s in self.subscribers.drain(..) {
+            if let Err(e) = s.undeclare().await {
+                tracing::debug!(error = %e, "subscriber not undeclared");
+            }
+        }
+    }
+}
