@@ -1,0 +1,242 @@
+//! Command-line flags. Each node's flags map one to one onto its library config.
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+use egovox_bus::{BusConfig, Pace, SessionMode};
+
+#[derive(Parser, Debug)]
+#[command(name = "egovox", version, about = "Live 3D egocentric perception over zenoh")]
+pub struct Cli {
+    /// More logging (-v debug, -vv trace); RUST_LOG overrides.
+    #[arg(short, long, action = clap::ArgAction::Count)]
+    pub verbose: u8,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Publish a recording on the bus (the replayer node).
+    Replay(ReplayArgs),
+    /// Record bus topics into an MCAP file (the recorder node).
+    Record(RecordArgs),
+    /// Run one node as its own process.
+    Node {
+        #[command(subcommand)]
+        node: NodeCommand,
+    },
+    /// Describe a recording: topics, schemas, counts, time range.
+    Inspect {
+        recording: PathBuf,
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Run a pipeline (replayer, recorder, ...) in one process on one zenoh session.
+    Run(PipelineArgs),
+    /// Run the pipeline on the shipped recording with a live progress line and a final summary.
+    Demo(PipelineArgs),
+    /// Write a synthetic recording of frames with known content (for tests and samples).
+    MakeRecording {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        #[arg(long)]
+        no_points: bool,
+        #[arg(long)]
+        no_gt: bool,
+    },
+    /// Control a running replayer through its queryable.
+    Control {
+        #[command(subcommand)]
+        op: ControlOp,
+        #[command(flatten)]
+        bus: BusArgs,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum NodeCommand {
+    /// The replayer node.
+    Replayer(ReplayArgs),
+    /// The recorder node.
+    Recorder(RecordArgs),
+}
+
+#[derive(Subcommand, Debug)]
+pub enum ControlOp {
+    Status,
+    Pause,
+    Resume,
+    /// Publish the next N messages while paused.
+    Step {
+        #[arg(default_value_t = 1)]
+        n: u32,
+    },
+    /// Jump to SECONDS after the recording's start.
+    Seek { seconds: f64 },
+    /// Set the rate multiplier (0 = as fast as possible).
+    Rate { rate: f64 },
+}
+
+/// How this process joins the zenoh network.
+#[derive(Args, Debug, Clone)]
+pub struct BusArgs {
+    /// Key prefix of every topic.
+    #[arg(long, default_value = "egovox")]
+    pub namespace: String,
+    /// zenoh session mode.
+    #[arg(long, value_enum, default_value = "peer")]
+    pub mode: ModeArg,
+    /// Endpoint to connect to (repeatable), e.g. tcp/127.0.0.1:7447.
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// Endpoint to listen on (repeatable), e.g. tcp/127.0.0.1:7447.
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// zenoh JSON5 configuration file; the flags above apply on top.
+    #[arg(long)]
+    pub zenoh_config: Option<PathBuf>,
+    /// Enable multicast scouting (off by default).
+    #[arg(long)]
+    pub multicast_scouting: bool,
+    /// Enable zenoh shared memory for large payloads between local processes.
+    #[arg(long)]
+    pub shm: bool,
+}
+
+#[derive(clap::ValueEnum, Debug, Clone, Copy)]
+pub enum ModeArg {
+    Peer,
+    Client,
+    Router,
+}
+
+impl BusArgs {
+    pub fn to_config(&self) -> BusConfig {
+        BusConfig {
+            namespace: self.namespace.clone(),
+            mode: match self.mode {
+                ModeArg::Peer => SessionMode::Peer,
+                ModeArg::Client => SessionMode::Client,
+                ModeArg::Router => SessionMode::Router,
+            },
+            connect: self.connect.clone(),
+            listen: self.listen.clone(),
+            config_file: self.zenoh_config.clone(),
+            multicast_scouting: self.multicast_scouting,
+            shared_memory: self.shm,
+        }
+    }
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct ReplayArgs {
+    /// MCAP recording to publish.
+    pub recording: PathBuf,
+    /// Rate multiplier (0 = as fast as possible).
+    #[arg(long, default_value_t = 1.0)]
+    pub rate: f64,
+    /// Start over at the end (log times keep increasing).
+    #[arg(long = "loop")]
+    pub looping: bool,
+    /// Start S seconds into the recording.
+    #[arg(long)]
+    pub start: Option<f64>,
+    /// Stop S seconds into the recording.
+    #[arg(long)]
+    pub end: Option<f64>,
+    /// Topic patterns to publish (`*` one level, `**` any); default all.
+    #[arg(long, num_args = 1..)]
+    pub topics: Vec<String>,
+    /// Start paused; resume with `egovox control resume`.
+    #[arg(long)]
+    pub paused: bool,
+    #[arg(long, default_value = "realtime")]
+    pub pace: Pace,
+    /// Nodes to wait for before publishing (and, in lockstep, whose progress paces the replay).
+    #[arg(long = "wait-for", num_args = 1..)]
+    pub wait_for: Vec<String>,
+    /// Lockstep window in seconds of log time.
+    #[arg(long, default_value_t = 1.0)]
+    pub window: f64,
+    /// Seconds to wait for nodes and progress before failing.
+    #[arg(long, default_value_t = 30.0)]
+    pub timeout: f64,
+    /// Node name.
+    #[arg(long, default_value = "replayer")]
+    pub name: String,
+    #[command(flatten)]
+    pub bus: BusArgs,
+}
+
+impl ReplayArgs {
+    pub fn to_config(&self) -> egovox_replayer::ReplayerConfig {
+        egovox_replayer::ReplayerConfig {
+            recording: self.recording.clone(),
+            rate: self.rate,
+            looping: self.looping,
+            start_s: self.start,
+            end_s: self.end,
+            topics: self.topics.clone(),
+            paused: self.paused,
+            pace: self.pace,
+            wait_for: self.wait_for.clone(),
+            window_s: self.window,
+            timeout_s: self.timeout,
+        }
+    }
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct RecordArgs {
+    /// Output MCAP file.
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Topic patterns to record (zenoh wildcards); default the data topics.
+    #[arg(long, num_args = 1..)]
+    pub topics: Vec<String>,
+    /// Finish when the replayer reaches the end of its stream.
+    #[arg(long)]
+    pub stop_on_eos: bool,
+    #[arg(long, default_value = "lockstep")]
+    pub pace: Pace,
+    /// Node name.
+    #[arg(long, default_value = "recorder")]
+    pub name: String,
+    #[command(flatten)]
+    pub bus: BusArgs,
+}
+
+impl RecordArgs {
+    pub fn to_config(&self) -> egovox_recorder::RecorderConfig {
+        let mut cfg = egovox_recorder::RecorderConfig { out: self.out.clone(), stop_on_eos: self.stop_on_eos, ..Default::default() };
+        if !self.topics.is_empty() {
+            cfg.topics = self.topics.clone();
+        }
+        cfg
+    }
+}
+
+/// Flags of `run` and `demo`.
+#[derive(Args, Debug, Clone)]
+pub struct PipelineArgs {
+    /// Recording to replay (default: the shipped recordings/demo.mcap).
+    #[arg(long)]
+    pub recording: Option<PathBuf>,
+    /// Output folder (the recorded run goes to DIR/recording.mcap).
+    #[arg(long, default_value = "out/demo")]
+    pub out: PathBuf,
+    #[arg(long, default_value = "realtime")]
+    pub pace: Pace,
+    /// Rate multiplier (0 = as fast as possible).
+    #[arg(long, default_value_t = 1.0)]
+    pub rate: f64,
+    /// Do not record the run.
+    #[arg(long)]
+    pub no_record: bool,
+    #[command(flatten)]
+    pub bus: BusArgs,
+}

@@ -1,0 +1,140 @@
+//! `egovox`: the one binary. Every node is a subcommand (`replay`, `record`, or `node NAME`),
+//! `run` starts several nodes in one process on one shared zenoh session, `demo` runs the
+//! pipeline on the shipped recording with a live progress line, and `inspect` describes a
+//! recording. Library crates do the work; this file only parses flags and wires nodes together.
+
+mod cli;
+mod demo;
+
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::Parser;
+use egovox_bus::{Bus, NodeContext, ShutdownToken};
+use egovox_proto::v1;
+
+use cli::{Cli, Command, ControlOp, NodeCommand};
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    init_tracing(cli.verbose);
+    let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("error: cannot start the async runtime: {e}");
+            return std::process::ExitCode::FAILURE;
+        }
+    };
+    match runtime.block_on(dispatch(cli.command)) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn init_tracing(verbose: u8) {
+    let default = match verbose {
+        0 => "info,zenoh=warn",
+        1 => "debug,zenoh=info",
+        _ => "trace",
+    };
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
+    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).init();
+}
+
+async fn dispatch(cmd: Command) -> anyhow::Result<()> {
+    match cmd {
+        Command::Replay(a) => run_node(NodeCommand::Replayer(a)).await,
+        Command::Record(a) => run_node(NodeCommand::Recorder(a)).await,
+        Command::Node { node } => run_node(node).await,
+        Command::Inspect { recording, json } => {
+            let report = egovox_recording::inspect(&recording)?;
+            if json {
+                println!("{}", report.to_json()?);
+            } else {
+                print!("{}", report.to_table());
+            }
+            Ok(())
+        }
+        Command::Run(a) => demo::run_pipeline(a, false).await,
+        Command::Demo(a) => demo::run_pipeline(a, true).await,
+        Command::MakeRecording { out, seconds, no_points, no_gt } => {
+            let spec = egovox_recording::testgen::TestRecordingSpec {
+                seconds,
+                with_points: !no_points,
+                with_gt_boxes: !no_gt,
+                ..Default::default()
+            };
+            let s = egovox_recording::testgen::write_test_recording(&out, &spec)?;
+            println!("wrote {} messages ({} bytes) to {}", s.messages, s.file_bytes, out.display());
+            Ok(())
+        }
+        Command::Control { op, bus } => {
+            let bus = Bus::open(&bus.to_config()).await?;
+            let cmd = match op {
+                ControlOp::Status => v1::ReplayCommand { op: v1::ReplayOp::Status as i32, ..Default::default() },
+                ControlOp::Pause => v1::ReplayCommand { op: v1::ReplayOp::Pause as i32, ..Default::default() },
+                ControlOp::Resume => v1::ReplayCommand { op: v1::ReplayOp::Resume as i32, ..Default::default() },
+                ControlOp::Step { n } => v1::ReplayCommand { op: v1::ReplayOp::Step as i32, steps: n, ..Default::default() },
+                ControlOp::Seek { seconds } => {
+                    v1::ReplayCommand { op: v1::ReplayOp::Seek as i32, seek_s: seconds, ..Default::default() }
+                }
+                ControlOp::Rate { rate } => v1::ReplayCommand { op: v1::ReplayOp::Rate as i32, rate, ..Default::default() },
+            };
+            let replies: Vec<v1::ReplayState> =
+                bus.query(egovox_proto::topics::CONTROL_REPLAY, &cmd, Duration::from_secs(5)).await?;
+            if replies.is_empty() {
+                anyhow::bail!("no replayer answered on {}", bus.key(egovox_proto::topics::CONTROL_REPLAY));
+            }
+            for r in replies {
+                if !r.error.is_empty() {
+                    anyhow::bail!("replayer refused: {}", r.error);
+                }
+                println!(
+                    "paused={} rate={} position={:.3}s published={} finished={}",
+                    r.paused,
+                    r.rate,
+                    (r.position_ns - r.start_ns) as f64 / 1e9,
+                    r.published,
+                    r.finished
+                );
+            }
+            Ok(())
+        }
+    }
+}
+
+/// Runs one node as its own process until it finishes or SIGINT/SIGTERM.
+async fn run_node(node: NodeCommand) -> anyhow::Result<()> {
+    let shutdown = ShutdownToken::new();
+    egovox_bus::shutdown_on_signals(shutdown.clone());
+    match node {
+        NodeCommand::Replayer(a) => {
+            let bus = Bus::open(&a.bus.to_config()).await?;
+            let ctx = NodeContext::new(&bus, &a.name, a.pace, shutdown).await?;
+            let s = egovox_replayer::run(ctx, a.to_config()).await?;
+            eprintln!(
+                "replayed {} messages in {:.2} s (lateness p50 {:.2} ms, p99 {:.2} ms)",
+                s.published, s.wall_s, s.lateness_ms_p50, s.lateness_ms_p99
+            );
+            close(bus).await;
+        }
+        NodeCommand::Recorder(a) => {
+            let bus = Bus::open(&a.bus.to_config()).await?;
+            let ctx = NodeContext::new(&bus, &a.name, a.pace, shutdown).await?;
+            let s = egovox_recorder::run(ctx, a.to_config()).await.context("recorder failed")?;
+            eprintln!("recorded {} messages ({} bytes) to {}", s.messages, s.bytes, s.path.display());
+            close(bus).await;
+        }
+    }
+    Ok(())
+}
+
+async fn close(bus: Bus) {
+    if let Err(e) = bus.session().close().await {
+        tracing::debug!(error = %e, "session close");
+    }
+}
