@@ -11,6 +11,7 @@ pub mod v1 {
     include!(concat!(env!("OUT_DIR"), "/egovox.v1.rs"));
 }
 
+pub mod convert;
 pub mod topics;
 
 pub use prost::Message;
@@ -56,7 +57,6 @@ named!(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use prost::Message as _;
 
     #[test]
     fn descriptor_set_holds_every_message() {
