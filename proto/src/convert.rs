@@ -15,7 +15,10 @@ pub enum ConvertError {
     #[error("{field} is missing")]
     Missing { field: &'static str },
     #[error("{field}: {source}")]
-    Geom { field: &'static str, source: GeomError },
+    Geom {
+        field: &'static str,
+        source: GeomError,
+    },
     #[error("{field}: unknown camera model {value}")]
     UnknownModel { field: &'static str, value: i32 },
     #[error("{field}: {detail}")]
@@ -29,20 +32,38 @@ fn geom(field: &'static str) -> impl FnOnce(GeomError) -> ConvertError {
 impl From<&Se3> for v1::Pose {
     fn from(t: &Se3) -> Self {
         let ([qw, qx, qy, qz], [tx, ty, tz]) = se3_to_wxyz_t(t);
-        v1::Pose { qw, qx, qy, qz, tx, ty, tz }
+        v1::Pose {
+            qw,
+            qx,
+            qy,
+            qz,
+            tx,
+            ty,
+            tz,
+        }
     }
 }
 
 impl v1::Pose {
     /// The rigid transform, rejecting NaNs and non-unit quaternions (norm off by > 1e-3).
     pub fn to_se3(&self) -> Result<Se3, GeomError> {
-        se3_from_wxyz_t(self.qw, self.qx, self.qy, self.qz, [self.tx, self.ty, self.tz])
+        se3_from_wxyz_t(
+            self.qw,
+            self.qx,
+            self.qy,
+            self.qz,
+            [self.tx, self.ty, self.tz],
+        )
     }
 }
 
 impl From<Vector3<f64>> for v1::Vec3 {
     fn from(v: Vector3<f64>) -> Self {
-        v1::Vec3 { x: v.x, y: v.y, z: v.z }
+        v1::Vec3 {
+            x: v.x,
+            y: v.y,
+            z: v.z,
+        }
     }
 }
 
@@ -53,7 +74,10 @@ impl From<&v1::Vec3> for Vector3<f64> {
 }
 
 fn required_pose(p: &Option<v1::Pose>, field: &'static str) -> Result<Se3, ConvertError> {
-    p.as_ref().ok_or(ConvertError::Missing { field })?.to_se3().map_err(geom(field))
+    p.as_ref()
+        .ok_or(ConvertError::Missing { field })?
+        .to_se3()
+        .map_err(geom(field))
 }
 
 impl From<&CameraCalibration> for v1::CameraCalibration {
@@ -82,7 +106,12 @@ impl TryFrom<&v1::CameraCalibration> for CameraCalibration {
         let kind = match v1::CameraModel::try_from(c.model) {
             Ok(v1::CameraModel::Fisheye624) => CameraModelKind::Fisheye624,
             Ok(v1::CameraModel::Linear) => CameraModelKind::Linear,
-            _ => return Err(ConvertError::UnknownModel { field: "calibration.model", value: c.model }),
+            _ => {
+                return Err(ConvertError::UnknownModel {
+                    field: "calibration.model",
+                    value: c.model,
+                });
+            }
         };
         let t = required_pose(&c.t_device_camera, "calibration.t_device_camera")?;
         CameraCalibration::new(
@@ -104,7 +133,11 @@ impl v1::OrientedBox {
     /// The oriented box, rejecting bad poses and negative or non-finite sizes.
     pub fn to_obb(&self) -> Result<Obb, ConvertError> {
         let t = required_pose(&self.t_world_object, "box.t_world_object")?;
-        let size: Vector3<f64> = self.size.as_ref().ok_or(ConvertError::Missing { field: "box.size" })?.into();
+        let size: Vector3<f64> = self
+            .size
+            .as_ref()
+            .ok_or(ConvertError::Missing { field: "box.size" })?
+            .into();
         if !self.probability.is_finite() || !(0.0..=1.0).contains(&self.probability) {
             return Err(ConvertError::Invalid {
                 field: "box.probability",
@@ -115,7 +148,13 @@ impl v1::OrientedBox {
     }
 
     /// A wire box from geometry and labels.
-    pub fn from_obb(obb: &Obb, class_id: i32, class_name: &str, instance_id: i64, probability: f32) -> Self {
+    pub fn from_obb(
+        obb: &Obb,
+        class_id: i32,
+        class_name: &str,
+        instance_id: i64,
+        probability: f32,
+    ) -> Self {
         v1::OrientedBox {
             t_world_object: Some((&obb.t_world_object).into()),
             size: Some(obb.size.into()),
@@ -145,10 +184,19 @@ impl TryFrom<&v1::GridSpec> for VoxelGridSpec {
     type Error = ConvertError;
     fn try_from(g: &v1::GridSpec) -> Result<Self, ConvertError> {
         let t = required_pose(&g.t_world_voxel, "grid.t_world_voxel")?;
-        let min = g.extent_min.as_ref().ok_or(ConvertError::Missing { field: "grid.extent_min" })?;
-        let max = g.extent_max.as_ref().ok_or(ConvertError::Missing { field: "grid.extent_max" })?;
-        VoxelGridSpec::new(t, [g.nx as usize, g.ny as usize, g.nz as usize], min.into(), max.into())
-            .map_err(geom("grid"))
+        let min = g.extent_min.as_ref().ok_or(ConvertError::Missing {
+            field: "grid.extent_min",
+        })?;
+        let max = g.extent_max.as_ref().ok_or(ConvertError::Missing {
+            field: "grid.extent_max",
+        })?;
+        VoxelGridSpec::new(
+            t,
+            [g.nx as usize, g.ny as usize, g.nz as usize],
+            min.into(),
+            max.into(),
+        )
+        .map_err(geom("grid"))
     }
 }
 
@@ -158,7 +206,10 @@ mod tests {
     use nalgebra::{Translation3, UnitQuaternion};
 
     fn pose() -> Se3 {
-        Se3::from_parts(Translation3::new(1.0, -2.0, 0.5), UnitQuaternion::from_euler_angles(0.1, -0.4, 2.0))
+        Se3::from_parts(
+            Translation3::new(1.0, -2.0, 0.5),
+            UnitQuaternion::from_euler_angles(0.1, -0.4, 2.0),
+        )
     }
 
     #[test]
@@ -180,9 +231,21 @@ mod tests {
 
     #[test]
     fn calibration_roundtrip_and_wrong_param_count() {
-        let params = vec![300.0, 120.0, 120.0, 0.3, -0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
-        let cal = CameraCalibration::new("camera-rgb", CameraModelKind::Fisheye624, params, 240, 240, 120.0, 1.0, pose(), "s")
-            .unwrap();
+        let params = vec![
+            300.0, 120.0, 120.0, 0.3, -0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+        ];
+        let cal = CameraCalibration::new(
+            "camera-rgb",
+            CameraModelKind::Fisheye624,
+            params,
+            240,
+            240,
+            120.0,
+            1.0,
+            pose(),
+            "s",
+        )
+        .unwrap();
         let wire = v1::CameraCalibration::from(&cal);
         let back = CameraCalibration::try_from(&wire).unwrap();
         assert_eq!(back.params, cal.params);
@@ -193,7 +256,10 @@ mod tests {
         assert!(err.contains("12"), "{err}");
         let mut unknown = wire;
         unknown.model = 99;
-        assert!(matches!(CameraCalibration::try_from(&unknown), Err(ConvertError::UnknownModel { .. })));
+        assert!(matches!(
+            CameraCalibration::try_from(&unknown),
+            Err(ConvertError::UnknownModel { .. })
+        ));
     }
 
     #[test]
@@ -203,7 +269,11 @@ mod tests {
         let back = wire.to_obb().unwrap();
         assert!((back.size - obb.size).norm() < 1e-12);
         let mut neg = wire.clone();
-        neg.size = Some(v1::Vec3 { x: -1.0, y: 1.0, z: 1.0 });
+        neg.size = Some(v1::Vec3 {
+            x: -1.0,
+            y: 1.0,
+            z: 1.0,
+        });
         assert!(neg.to_obb().is_err());
         let mut p = wire;
         p.probability = f32::NAN;

@@ -69,15 +69,26 @@ mod tests {
             }
         }
         for n in MESSAGE_NAMES {
-            assert!(names.iter().any(|x| x == n), "{n} missing from descriptor set");
+            assert!(
+                names.iter().any(|x| x == n),
+                "{n} missing from descriptor set"
+            );
         }
-        assert!(fds.file.iter().any(|f| f.name() == "egovox/v1/common.proto"));
+        assert!(
+            fds.file
+                .iter()
+                .any(|f| f.name() == "egovox/v1/common.proto")
+        );
     }
 
     #[test]
     fn roundtrip_camera_frame() {
         let frame = v1::CameraFrame {
-            header: Some(v1::Header { stamp_ns: 42, seq: 7, recording_id: "r".into() }),
+            header: Some(v1::Header {
+                stamp_ns: 42,
+                seq: 7,
+                recording_id: "r".into(),
+            }),
             stream: "rgb".into(),
             image: Some(v1::Image {
                 encoding: v1::ImageEncoding::Mono8 as i32,

@@ -67,10 +67,19 @@ mod tests {
 
     #[test]
     fn known_topics_have_types() {
-        assert_eq!(message_type_for_topic("sensor/rgb/frame"), Some("egovox.v1.CameraFrame"));
-        assert_eq!(message_type_for_topic("/gt/depth/slam-left"), Some("egovox.v1.DepthFrame"));
+        assert_eq!(
+            message_type_for_topic("sensor/rgb/frame"),
+            Some("egovox.v1.CameraFrame")
+        );
+        assert_eq!(
+            message_type_for_topic("/gt/depth/slam-left"),
+            Some("egovox.v1.DepthFrame")
+        );
         assert_eq!(message_type_for_topic("scene/mesh"), Some("egovox.v1.Mesh"));
-        assert_eq!(message_type_for_topic("stats/recorder"), Some("egovox.v1.NodeStatus"));
+        assert_eq!(
+            message_type_for_topic("stats/recorder"),
+            Some("egovox.v1.NodeStatus")
+        );
         assert_eq!(message_type_for_topic("nope"), None);
     }
 }

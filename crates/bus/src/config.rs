@@ -66,7 +66,9 @@ impl BusConfig {
         let bad = ns.is_empty()
             || ns.starts_with('/')
             || ns.ends_with('/')
-            || ns.split('/').any(|c| c.is_empty() || c.contains(['*', '$', '?', '#']));
+            || ns
+                .split('/')
+                .any(|c| c.is_empty() || c.contains(['*', '$', '?', '#']));
         if bad {
             return Err(BusError::Config(format!(
                 "namespace {ns:?} must be non-empty chunks separated by '/', without wildcards"
@@ -102,7 +104,11 @@ impl BusConfig {
             set(&mut cfg, "listen/endpoints", "[]".into())?;
         }
         if self.config_file.is_none() || self.multicast_scouting {
-            set(&mut cfg, "scouting/multicast/enabled", self.multicast_scouting.to_string())?;
+            set(
+                &mut cfg,
+                "scouting/multicast/enabled",
+                self.multicast_scouting.to_string(),
+            )?;
         }
         if self.shared_memory {
             set(&mut cfg, "transport/shared_memory/enabled", "true".into())?;
@@ -140,22 +146,36 @@ mod tests {
         }
         .to_zenoh()
         .unwrap();
-        assert!(cfg.get_json("connect/endpoints").unwrap().contains("tcp/127.0.0.1:7447"));
-        assert!(cfg.get_json("listen/endpoints").unwrap().contains("tcp/127.0.0.1:0"));
+        assert!(
+            cfg.get_json("connect/endpoints")
+                .unwrap()
+                .contains("tcp/127.0.0.1:7447")
+        );
+        assert!(
+            cfg.get_json("listen/endpoints")
+                .unwrap()
+                .contains("tcp/127.0.0.1:0")
+        );
         assert_eq!(cfg.get_json("mode").unwrap(), "\"client\"");
     }
 
     #[test]
     fn bad_namespace_is_rejected() {
         for ns in ["", "a/*", "/x", "x/", "a//b"] {
-            let cfg = BusConfig { namespace: ns.into(), ..Default::default() };
+            let cfg = BusConfig {
+                namespace: ns.into(),
+                ..Default::default()
+            };
             assert!(cfg.validate().is_err(), "{ns:?} accepted");
         }
     }
 
     #[test]
     fn missing_config_file_names_the_path() {
-        let cfg = BusConfig { config_file: Some("/nonexistent/z.json5".into()), ..Default::default() };
+        let cfg = BusConfig {
+            config_file: Some("/nonexistent/z.json5".into()),
+            ..Default::default()
+        };
         let err = cfg.to_zenoh().unwrap_err().to_string();
         assert!(err.contains("/nonexistent/z.json5"), "{err}");
     }

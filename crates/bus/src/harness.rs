@@ -28,11 +28,27 @@ pub struct Harness {
 impl Harness {
     /// Opens an isolated in-process bus.
     pub async fn new() -> Result<Self, BusError> {
-        let ns = format!("harness{}x{}", std::process::id(), NEXT_NS.fetch_add(1, Ordering::Relaxed));
-        let bus = Bus::open(&BusConfig { namespace: ns, ..Default::default() }).await?;
+        let ns = format!(
+            "harness{}x{}",
+            std::process::id(),
+            NEXT_NS.fetch_add(1, Ordering::Relaxed)
+        );
+        let bus = Bus::open(&BusConfig {
+            namespace: ns,
+            ..Default::default()
+        })
+        .await?;
         let stats = Arc::new(NodeStats::new("harness"));
-        let clock = bus.publisher(topics::REPLAY_CLOCK, Qos::lockstep(), stats.clone()).await?;
-        Ok(Self { bus, shutdown: CancellationToken::new(), stats, clock, clock_seq: AtomicU64::new(0) })
+        let clock = bus
+            .publisher(topics::REPLAY_CLOCK, Qos::lockstep(), stats.clone())
+            .await?;
+        Ok(Self {
+            bus,
+            shutdown: CancellationToken::new(),
+            stats,
+            clock,
+            clock_seq: AtomicU64::new(0),
+        })
     }
 
     /// The harness bus.
@@ -58,17 +74,26 @@ impl Harness {
     {
         let ctx = NodeContext::new(&self.bus, name, pace, self.shutdown.clone()).await?;
         let handle = tokio::spawn(f(ctx));
-        self.bus.wait_for_nodes(&[name.to_string()], Duration::from_secs(10)).await?;
+        self.bus
+            .wait_for_nodes(&[name.to_string()], Duration::from_secs(10))
+            .await?;
         Ok(handle)
     }
 
     /// Lossless publisher for inputs.
     pub async fn publisher<M: Named>(&self, suffix: &str) -> Result<Publisher<M>, BusError> {
-        self.bus.publisher(suffix, Qos::lockstep(), self.stats.clone()).await
+        self.bus
+            .publisher(suffix, Qos::lockstep(), self.stats.clone())
+            .await
     }
 
     /// Publishes raw bytes (e.g. garbage) on a topic.
-    pub async fn put_raw(&self, suffix: &str, payload: Vec<u8>, log_time_ns: u64) -> Result<(), BusError> {
+    pub async fn put_raw(
+        &self,
+        suffix: &str,
+        payload: Vec<u8>,
+        log_time_ns: u64,
+    ) -> Result<(), BusError> {
         let key = self.bus.key(suffix);
         self.bus
             .session()
@@ -82,7 +107,11 @@ impl Harness {
     pub async fn tick(&self, log_time_ns: i64, end_of_stream: bool) -> Result<(), BusError> {
         let seq = self.clock_seq.fetch_add(1, Ordering::Relaxed);
         let msg = v1::ReplayClock {
-            header: Some(v1::Header { stamp_ns: log_time_ns, seq, recording_id: String::new() }),
+            header: Some(v1::Header {
+                stamp_ns: log_time_ns,
+                seq,
+                recording_id: String::new(),
+            }),
             log_time_ns,
             messages: seq,
             end_of_stream,
@@ -102,7 +131,9 @@ impl Harness {
             .callback(move |sample| {
                 let topic = bus.suffix(sample.key_expr().as_str()).to_string();
                 let decoded = M::decode(&*sample.payload().to_bytes()).map_err(|e| e.to_string());
-                let meta = sample.attachment().and_then(|a| Meta::decode(&a.to_bytes()));
+                let meta = sample
+                    .attachment()
+                    .and_then(|a| Meta::decode(&a.to_bytes()));
                 let _ = tx.send((topic, meta.map(|m| m.log_time_ns), decoded));
             })
             .await
@@ -111,14 +142,24 @@ impl Harness {
     }
 
     /// Waits until `node` reports progress at or beyond `log_time_ns`.
-    pub async fn wait_progress(&self, node: &str, log_time_ns: i64, timeout: Duration) -> Result<v1::Progress, BusError> {
-        let mut cap = self.capture::<v1::Progress>(&topics::progress_topic(node)).await?;
+    pub async fn wait_progress(
+        &self,
+        node: &str,
+        log_time_ns: i64,
+        timeout: Duration,
+    ) -> Result<v1::Progress, BusError> {
+        let mut cap = self
+            .capture::<v1::Progress>(&topics::progress_topic(node))
+            .await?;
         loop {
             match cap.next(timeout).await {
                 Some((_, _, Ok(p))) if p.log_time_ns >= log_time_ns => return Ok(p),
                 Some(_) => continue,
                 None => {
-                    return Err(BusError::Timeout { what: format!("progress of {node} to {log_time_ns}"), after: timeout });
+                    return Err(BusError::Timeout {
+                        what: format!("progress of {node} to {log_time_ns}"),
+                        after: timeout,
+                    });
                 }
             }
         }
@@ -138,21 +179,36 @@ pub struct Capture<M> {
 
 impl<M> Capture<M> {
     /// Next captured message, or `None` after `timeout` without one.
-    pub async fn next(&mut self, timeout: Duration) -> Option<(String, Option<u64>, Result<M, String>)> {
-        tokio::time::timeout(timeout, self.rx.recv()).await.ok().flatten()
+    pub async fn next(
+        &mut self,
+        timeout: Duration,
+    ) -> Option<(String, Option<u64>, Result<M, String>)> {
+        tokio::time::timeout(timeout, self.rx.recv())
+            .await
+            .ok()
+            .flatten()
     }
 
     /// Collects exactly `n` decoded messages (error if fewer arrive within `timeout` each).
-    pub async fn take(&mut self, n: usize, timeout: Duration) -> Result<Vec<(String, M)>, BusError> {
+    pub async fn take(
+        &mut self,
+        n: usize,
+        timeout: Duration,
+    ) -> Result<Vec<(String, M)>, BusError> {
         let mut out = Vec::with_capacity(n);
         while out.len() < n {
             match self.next(timeout).await {
                 Some((topic, _, Ok(m))) => out.push((topic, m)),
                 Some((topic, _, Err(e))) => {
-                    return Err(BusError::Config(format!("captured undecodable message on {topic}: {e}")));
+                    return Err(BusError::Config(format!(
+                        "captured undecodable message on {topic}: {e}"
+                    )));
                 }
                 None => {
-                    return Err(BusError::Timeout { what: format!("{n} messages (got {})", out.len()), after: timeout });
+                    return Err(BusError::Timeout {
+                        what: format!("{n} messages (got {})", out.len()),
+                        after: timeout,
+                    });
                 }
             }
         }

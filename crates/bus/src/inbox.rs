@@ -55,7 +55,14 @@ struct Shared<E> {
 }
 
 impl<E> Shared<E> {
-    fn push(&self, sub: usize, item: Item<E>, queue: Queue, ctx_stats: &crate::NodeStats, topic: &str) {
+    fn push(
+        &self,
+        sub: usize,
+        item: Item<E>,
+        queue: Queue,
+        ctx_stats: &crate::NodeStats,
+        topic: &str,
+    ) {
         let mut q = self.queue.lock().unwrap_or_else(|p| p.into_inner());
         let mut counts = self.per_sub.lock().unwrap_or_else(|p| p.into_inner());
         if let Queue::LatestWins(cap) = queue
@@ -108,16 +115,28 @@ impl<E: Send + 'static> Inbox<E> {
             per_sub: Mutex::new(Vec::new()),
             notify: tokio::sync::Notify::new(),
         });
-        let mut inbox = Self { ctx, shared, subscribers: Vec::new(), processing_since: None, messages: 0 };
+        let mut inbox = Self {
+            ctx,
+            shared,
+            subscribers: Vec::new(),
+            processing_since: None,
+            messages: 0,
+        };
         // Ticks are never dropped in lockstep; in realtime only the newest one matters.
         let clock_queue = match inbox.ctx.pace() {
             Pace::Lockstep => Queue::Fifo,
             Pace::Realtime => Queue::LatestWins(1),
         };
         inbox
-            .add_subscription(topics::REPLAY_CLOCK, clock_queue, |_topic, _meta, payload| {
-                prost::Message::decode(payload).map(Item::Tick).map_err(|e| e.to_string())
-            })
+            .add_subscription(
+                topics::REPLAY_CLOCK,
+                clock_queue,
+                |_topic, _meta, payload| {
+                    prost::Message::decode(payload)
+                        .map(Item::Tick)
+                        .map_err(|e| e.to_string())
+                },
+            )
             .await?;
         Ok(inbox)
     }
@@ -145,7 +164,11 @@ impl<E: Send + 'static> Inbox<E> {
             M::decode(payload)
                 .map(|m| Item::Msg {
                     sub,
-                    received: Received { topic: topic.to_string(), log_time_ns: meta, value: wrap(m) },
+                    received: Received {
+                        topic: topic.to_string(),
+                        log_time_ns: meta,
+                        value: wrap(m),
+                    },
                 })
                 .map_err(|e| format!("{}: {e}", M::FULL_NAME))
         })
@@ -172,9 +195,14 @@ impl<E: Send + 'static> Inbox<E> {
                 let topic = bus.suffix(sample.key_expr().as_str()).to_string();
                 stats.count(&topic, Event::Received, sample.payload().len());
                 // Display form is `application/protobuf;egovox.v1.CameraFrame`.
-                let message_type =
-                    sample.encoding().to_string().split_once(';').map(|(_, schema)| schema.to_string());
-                let log_time_ns = sample.attachment().and_then(|a| Meta::decode(&a.to_bytes()));
+                let message_type = sample
+                    .encoding()
+                    .to_string()
+                    .split_once(';')
+                    .map(|(_, schema)| schema.to_string());
+                let log_time_ns = sample
+                    .attachment()
+                    .and_then(|a| Meta::decode(&a.to_bytes()));
                 let raw = RawSample {
                     topic: topic.clone(),
                     message_type,
@@ -183,7 +211,11 @@ impl<E: Send + 'static> Inbox<E> {
                 };
                 let item = Item::Msg {
                     sub,
-                    received: Received { topic: topic.clone(), log_time_ns: raw.log_time_ns, value: wrap(raw) },
+                    received: Received {
+                        topic: topic.clone(),
+                        log_time_ns: raw.log_time_ns,
+                        value: wrap(raw),
+                    },
                 };
                 shared.push(sub, item, queue, &stats, &topic);
             })
@@ -194,7 +226,11 @@ impl<E: Send + 'static> Inbox<E> {
     }
 
     fn per_sub_push(&self) {
-        self.shared.per_sub.lock().unwrap_or_else(|p| p.into_inner()).push(0);
+        self.shared
+            .per_sub
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .push(0);
     }
 
     async fn add_subscription(
@@ -248,8 +284,10 @@ impl<E: Send + 'static> Inbox<E> {
                     return Some(Input::Message(received));
                 }
                 Some(Item::Tick(clock)) => {
-                    if let Err(e) =
-                        self.ctx.report_progress(clock.log_time_ns, self.messages, clock.end_of_stream).await
+                    if let Err(e) = self
+                        .ctx
+                        .report_progress(clock.log_time_ns, self.messages, clock.end_of_stream)
+                        .await
                     {
                         tracing::warn!(node = %self.ctx.name(), error = %e, "progress not published");
                     }
@@ -273,7 +311,11 @@ impl<E: Send + 'static> Inbox<E> {
 
     /// Number of inputs waiting.
     pub fn len(&self) -> usize {
-        self.shared.queue.lock().unwrap_or_else(|p| p.into_inner()).len()
+        self.shared
+            .queue
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .len()
     }
 
     /// True when nothing is waiting.

@@ -39,9 +39,16 @@ pub enum BusError {
     #[error("timed out after {after:?} waiting for {what}")]
     Timeout { what: String, after: Duration },
     #[error("cannot decode {type_name} from {topic}: {source}")]
-    Decode { type_name: &'static str, topic: String, source: prost::DecodeError },
+    Decode {
+        type_name: &'static str,
+        topic: String,
+        source: prost::DecodeError,
+    },
     #[error("query {topic}: {source}")]
-    Query { topic: String, source: Box<dyn std::error::Error + Send + Sync> },
+    Query {
+        topic: String,
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
 }
 
 fn zerr(what: impl Into<String>) -> impl FnOnce(zenoh::Error) -> BusError {
@@ -151,7 +158,9 @@ impl Meta {
         }
         let mut t = [0u8; 8];
         t.copy_from_slice(&bytes[4..]);
-        Some(Self { log_time_ns: u64::from_le_bytes(t) })
+        Some(Self {
+            log_time_ns: u64::from_le_bytes(t),
+        })
     }
 }
 
@@ -164,7 +173,10 @@ pub struct Bus {
 
 impl std::fmt::Debug for Bus {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Bus").field("namespace", &self.namespace).field("zid", &self.session.zid()).finish()
+        f.debug_struct("Bus")
+            .field("namespace", &self.namespace)
+            .field("zid", &self.session.zid())
+            .finish()
     }
 }
 
@@ -174,12 +186,18 @@ impl Bus {
         let zcfg = cfg.to_zenoh()?;
         let session = zenoh::open(zcfg).await.map_err(zerr("open session"))?;
         tracing::debug!(zid = %session.zid(), namespace = %cfg.namespace, "zenoh session open");
-        Ok(Self { session, namespace: cfg.namespace.as_str().into() })
+        Ok(Self {
+            session,
+            namespace: cfg.namespace.as_str().into(),
+        })
     }
 
     /// Wraps an existing session (nodes in one process share one).
     pub fn from_session(session: zenoh::Session, namespace: &str) -> Self {
-        Self { session, namespace: namespace.into() }
+        Self {
+            session,
+            namespace: namespace.into(),
+        }
     }
 
     /// The underlying zenoh session.
@@ -199,7 +217,9 @@ impl Bus {
 
     /// The suffix of a full key under this namespace (the key itself if it is outside).
     pub fn suffix<'a>(&self, key: &'a str) -> &'a str {
-        key.strip_prefix(&*self.namespace).and_then(|s| s.strip_prefix('/')).unwrap_or(key)
+        key.strip_prefix(&*self.namespace)
+            .and_then(|s| s.strip_prefix('/'))
+            .unwrap_or(key)
     }
 
     /// Declares a typed publisher on `{ns}/{suffix}`.
@@ -210,9 +230,17 @@ impl Bus {
         stats: Arc<NodeStats>,
     ) -> Result<Publisher<M>, BusError> {
         let raw = self
-            .raw_publisher(suffix, Encoding::APPLICATION_PROTOBUF.with_schema(M::FULL_NAME), qos, stats)
+            .raw_publisher(
+                suffix,
+                Encoding::APPLICATION_PROTOBUF.with_schema(M::FULL_NAME),
+                qos,
+                stats,
+            )
             .await?;
-        Ok(Publisher { raw, _m: PhantomData })
+        Ok(Publisher {
+            raw,
+            _m: PhantomData,
+        })
     }
 
     /// Declares a publisher of already-encoded payloads.
@@ -233,7 +261,11 @@ impl Bus {
             .priority(qos.priority)
             .await
             .map_err(zerr(format!("declare publisher {key}")))?;
-        Ok(RawPublisher { inner, topic: suffix.to_string(), stats })
+        Ok(RawPublisher {
+            inner,
+            topic: suffix.to_string(),
+            stats,
+        })
     }
 
     /// Serves a protobuf request/reply queryable on `{ns}/{suffix}`; the handler runs on zenoh's
@@ -262,7 +294,9 @@ impl Bus {
                     }
                     Err(e) => {
                         tracing::warn!(topic = %topic, error = %e, "malformed query payload");
-                        let _ = query.reply_err(format!("malformed {}: {e}", Req::FULL_NAME)).wait();
+                        let _ = query
+                            .reply_err(format!("malformed {}: {e}", Req::FULL_NAME))
+                            .wait();
                     }
                 }
             })
@@ -288,12 +322,19 @@ impl Bus {
         let mut out = Vec::new();
         while let Ok(reply) = replies.recv_async().await {
             match reply.result() {
-                Ok(sample) => out.push(Rep::decode(&*sample.payload().to_bytes()).map_err(|source| {
-                    BusError::Decode { type_name: Rep::FULL_NAME, topic: suffix.to_string(), source }
-                })?),
+                Ok(sample) => out.push(Rep::decode(&*sample.payload().to_bytes()).map_err(
+                    |source| BusError::Decode {
+                        type_name: Rep::FULL_NAME,
+                        topic: suffix.to_string(),
+                        source,
+                    },
+                )?),
                 Err(e) => {
                     let msg = String::from_utf8_lossy(&e.payload().to_bytes()).into_owned();
-                    return Err(BusError::Query { topic: suffix.to_string(), source: msg.into() });
+                    return Err(BusError::Query {
+                        topic: suffix.to_string(),
+                        source: msg.into(),
+                    });
                 }
             }
         }
@@ -301,7 +342,11 @@ impl Bus {
     }
 
     /// Waits until a liveliness token exists for each of `nodes` (names, not keys).
-    pub async fn wait_for_nodes(&self, nodes: &[String], timeout: Duration) -> Result<(), BusError> {
+    pub async fn wait_for_nodes(
+        &self,
+        nodes: &[String],
+        timeout: Duration,
+    ) -> Result<(), BusError> {
         if nodes.is_empty() {
             return Ok(());
         }
@@ -316,9 +361,12 @@ impl Bus {
         let mut missing: Vec<String> = nodes.to_vec();
         let deadline = tokio::time::Instant::now() + timeout;
         while !missing.is_empty() {
-            let sample = tokio::time::timeout_at(deadline, sub.recv_async()).await.map_err(|_| {
-                BusError::Timeout { what: format!("nodes {missing:?} to come alive"), after: timeout }
-            })?;
+            let sample = tokio::time::timeout_at(deadline, sub.recv_async())
+                .await
+                .map_err(|_| BusError::Timeout {
+                    what: format!("nodes {missing:?} to come alive"),
+                    after: timeout,
+                })?;
             let Ok(sample) = sample else { break };
             if sample.kind() == zenoh::sample::SampleKind::Put {
                 let suffix = self.suffix(sample.key_expr().as_str());
@@ -396,12 +444,25 @@ pub struct NodeContext {
 
 impl NodeContext {
     /// Creates the context of node `name` and starts its stats task (once a second until shutdown).
-    pub async fn new(bus: &Bus, name: &str, pace: Pace, shutdown: CancellationToken) -> Result<Self, BusError> {
+    pub async fn new(
+        bus: &Bus,
+        name: &str,
+        pace: Pace,
+        shutdown: CancellationToken,
+    ) -> Result<Self, BusError> {
         if name.is_empty() || name.contains(['/', '*', '$', '?', '#']) {
-            return Err(BusError::Config(format!("node name {name:?} must be a single key chunk")));
+            return Err(BusError::Config(format!(
+                "node name {name:?} must be a single key chunk"
+            )));
         }
         let stats = Arc::new(NodeStats::new(name));
-        let progress = bus.publisher(&topics::progress_topic(name), Qos::lockstep(), stats.clone()).await?;
+        let progress = bus
+            .publisher(
+                &topics::progress_topic(name),
+                Qos::lockstep(),
+                stats.clone(),
+            )
+            .await?;
         let ctx = Self {
             inner: Arc::new(CtxInner {
                 bus: bus.clone(),
@@ -415,8 +476,13 @@ impl NodeContext {
                 state: AtomicI32::new(v1::NodeState::Starting as i32),
             }),
         };
-        let stats_pub: Publisher<v1::NodeStatus> =
-            bus.publisher(&topics::stats_topic(name), Qos::lockstep(), ctx.inner.stats.clone()).await?;
+        let stats_pub: Publisher<v1::NodeStatus> = bus
+            .publisher(
+                &topics::stats_topic(name),
+                Qos::lockstep(),
+                ctx.inner.stats.clone(),
+            )
+            .await?;
         let weak = Arc::downgrade(&ctx.inner);
         let token = ctx.inner.shutdown.clone();
         tokio::spawn(async move {
@@ -429,8 +495,14 @@ impl NodeContext {
                     _ = token.cancelled() => true,
                 };
                 let Some(inner) = weak.upgrade() else { break };
-                let state = if stop { v1::NodeState::Stopping as i32 } else { inner.state.load(Ordering::Relaxed) };
-                let snap = inner.stats.snapshot(v1::NodeState::try_from(state).unwrap_or_default(), seq);
+                let state = if stop {
+                    v1::NodeState::Stopping as i32
+                } else {
+                    inner.state.load(Ordering::Relaxed)
+                };
+                let snap = inner
+                    .stats
+                    .snapshot(v1::NodeState::try_from(state).unwrap_or_default(), seq);
                 seq += 1;
                 // Stats about stats would be noise: publish without counting.
                 if let Err(e) = stats_pub.raw.inner.put(snap.encode_to_vec()).await {
@@ -457,7 +529,9 @@ impl NodeContext {
             .await
             .map_err(zerr(format!("liveliness token {key}")))?;
         *self.inner.token.lock().await = Some(token);
-        self.inner.state.store(v1::NodeState::Running as i32, Ordering::Relaxed);
+        self.inner
+            .state
+            .store(v1::NodeState::Running as i32, Ordering::Relaxed);
         tracing::info!(node = %self.inner.name, "node ready");
         Ok(())
     }
@@ -494,12 +568,31 @@ impl NodeContext {
 
     /// Typed publisher on `{ns}/{suffix}` with the QoS of this node's pace.
     pub async fn publisher<M: Named>(&self, suffix: &str) -> Result<Publisher<M>, BusError> {
-        self.inner.bus.publisher(suffix, Qos::for_pace(self.inner.pace), self.inner.stats.clone()).await
+        self.inner
+            .bus
+            .publisher(
+                suffix,
+                Qos::for_pace(self.inner.pace),
+                self.inner.stats.clone(),
+            )
+            .await
     }
 
     /// Raw publisher on `{ns}/{suffix}` with the QoS of this node's pace.
-    pub async fn raw_publisher(&self, suffix: &str, encoding: Encoding) -> Result<RawPublisher, BusError> {
-        self.inner.bus.raw_publisher(suffix, encoding, Qos::for_pace(self.inner.pace), self.inner.stats.clone()).await
+    pub async fn raw_publisher(
+        &self,
+        suffix: &str,
+        encoding: Encoding,
+    ) -> Result<RawPublisher, BusError> {
+        self.inner
+            .bus
+            .raw_publisher(
+                suffix,
+                encoding,
+                Qos::for_pace(self.inner.pace),
+                self.inner.stats.clone(),
+            )
+            .await
     }
 
     /// An empty inbox; add subscriptions, then call [`NodeContext::announce`].
@@ -516,21 +609,35 @@ impl NodeContext {
     }
 
     /// Publishes a progress mark: every input up to `log_time_ns` is processed.
-    pub async fn report_progress(&self, log_time_ns: i64, messages: u64, end_of_stream: bool) -> Result<(), BusError> {
+    pub async fn report_progress(
+        &self,
+        log_time_ns: i64,
+        messages: u64,
+        end_of_stream: bool,
+    ) -> Result<(), BusError> {
         let seq = self.inner.progress_seq.fetch_add(1, Ordering::Relaxed);
         let msg = v1::Progress {
-            header: Some(v1::Header { stamp_ns: log_time_ns, seq, recording_id: String::new() }),
+            header: Some(v1::Header {
+                stamp_ns: log_time_ns,
+                seq,
+                recording_id: String::new(),
+            }),
             node: self.inner.name.clone(),
             log_time_ns,
             messages,
             end_of_stream,
         };
-        self.inner.progress.put(&msg, log_time_ns.max(0) as u64).await
+        self.inner
+            .progress
+            .put(&msg, log_time_ns.max(0) as u64)
+            .await
     }
 
     /// Marks the node stopped and withdraws its liveliness token.
     pub async fn close(&self) {
-        self.inner.state.store(v1::NodeState::Stopped as i32, Ordering::Relaxed);
+        self.inner
+            .state
+            .store(v1::NodeState::Stopped as i32, Ordering::Relaxed);
         if let Some(token) = self.inner.token.lock().await.take()
             && let Err(e) = token.undeclare().await
         {
@@ -545,7 +652,10 @@ pub fn shutdown_on_signals(token: CancellationToken) {
         #[cfg(unix)]
         {
             use tokio::signal::unix::{SignalKind, signal};
-            let (Ok(mut int), Ok(mut term)) = (signal(SignalKind::interrupt()), signal(SignalKind::terminate())) else {
+            let (Ok(mut int), Ok(mut term)) = (
+                signal(SignalKind::interrupt()),
+                signal(SignalKind::terminate()),
+            ) else {
                 tracing::error!("cannot install signal handlers; stop with kill -9 only");
                 return;
             };
@@ -565,7 +675,11 @@ pub fn shutdown_on_signals(token: CancellationToken) {
 
 /// Decodes a protobuf payload, naming the type and topic on failure.
 pub fn decode<M: Named>(topic: &str, payload: &[u8]) -> Result<M, BusError> {
-    M::decode(payload).map_err(|source| BusError::Decode { type_name: M::FULL_NAME, topic: topic.to_string(), source })
+    M::decode(payload).map_err(|source| BusError::Decode {
+        type_name: M::FULL_NAME,
+        topic: topic.to_string(),
+        source,
+    })
 }
 
 #[cfg(test)]
@@ -574,7 +688,9 @@ mod tests {
 
     #[test]
     fn meta_roundtrip_and_foreign_attachments() {
-        let m = Meta { log_time_ns: 1_234_567_890_123 };
+        let m = Meta {
+            log_time_ns: 1_234_567_890_123,
+        };
         assert_eq!(Meta::decode(&m.encode()), Some(m));
         assert_eq!(Meta::decode(b"garbage"), None);
         assert_eq!(Meta::decode(&[0u8; 12]), None);

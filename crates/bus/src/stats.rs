@@ -141,7 +141,8 @@ impl NodeStats {
 
     /// Snapshot as a NodeStatus message; drains the latency samples of the last interval.
     pub fn snapshot(&self, state: v1::NodeState, seq: u64) -> v1::NodeStatus {
-        let mut lat = std::mem::take(&mut *self.latencies_ms.lock().unwrap_or_else(|p| p.into_inner()));
+        let mut lat =
+            std::mem::take(&mut *self.latencies_ms.lock().unwrap_or_else(|p| p.into_inner()));
         lat.sort_by(f64::total_cmp);
         let pct = |q: f64| -> f64 {
             if lat.is_empty() {
@@ -153,7 +154,11 @@ impl NodeStats {
         let [received, published, dropped, decode_errors, rejected] = self.totals();
         let topics = self.topics.lock().unwrap_or_else(|p| p.into_inner());
         v1::NodeStatus {
-            header: Some(v1::Header { stamp_ns: crate::wall_clock_ns(), seq, recording_id: String::new() }),
+            header: Some(v1::Header {
+                stamp_ns: crate::wall_clock_ns(),
+                seq,
+                recording_id: String::new(),
+            }),
             node: self.node.clone(),
             state: state as i32,
             received,
@@ -197,9 +202,16 @@ mod tests {
             s.record_latency(Duration::from_millis(ms));
         }
         let snap = s.snapshot(v1::NodeState::Running, 0);
-        assert_eq!((snap.received, snap.published, snap.decode_errors), (2, 1, 1));
+        assert_eq!(
+            (snap.received, snap.published, snap.decode_errors),
+            (2, 1, 1)
+        );
         assert_eq!(s.topic("a").bytes, 15);
-        assert!((snap.latency_p50_ms - 50.0).abs() <= 1.0, "{}", snap.latency_p50_ms);
+        assert!(
+            (snap.latency_p50_ms - 50.0).abs() <= 1.0,
+            "{}",
+            snap.latency_p50_ms
+        );
         assert!((snap.latency_p99_ms - 99.0).abs() <= 1.0);
         assert!((snap.latency_max_ms - 100.0).abs() < 1e-6);
         // Drained: the next interval starts empty.

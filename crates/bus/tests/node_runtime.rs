@@ -11,9 +11,17 @@ const T: Duration = Duration::from_secs(10);
 
 fn boxes(n: usize, stamp_ns: i64) -> v1::Boxes {
     v1::Boxes {
-        header: Some(v1::Header { stamp_ns, seq: stamp_ns as u64, recording_id: "t".into() }),
+        header: Some(v1::Header {
+            stamp_ns,
+            seq: stamp_ns as u64,
+            recording_id: "t".into(),
+        }),
         boxes: (0..n)
-            .map(|i| v1::OrientedBox { instance_id: i as i64, probability: 0.5, ..Default::default() })
+            .map(|i| v1::OrientedBox {
+                instance_id: i as i64,
+                probability: 0.5,
+                ..Default::default()
+            })
             .collect(),
         ..Default::default()
     }
@@ -22,8 +30,14 @@ fn boxes(n: usize, stamp_ns: i64) -> v1::Boxes {
 /// Doubles every box list it gets: a minimal node written against the runtime API.
 async fn doubler(ctx: NodeContext) -> Result<(), String> {
     let mut inbox = ctx.inbox::<v1::Boxes>().await.map_err(|e| e.to_string())?;
-    inbox.subscribe("in/boxes", |m: v1::Boxes| m).await.map_err(|e| e.to_string())?;
-    let out = ctx.publisher::<v1::Boxes>("out/boxes").await.map_err(|e| e.to_string())?;
+    inbox
+        .subscribe("in/boxes", |m: v1::Boxes| m)
+        .await
+        .map_err(|e| e.to_string())?;
+    let out = ctx
+        .publisher::<v1::Boxes>("out/boxes")
+        .await
+        .map_err(|e| e.to_string())?;
     ctx.announce().await.map_err(|e| e.to_string())?;
     while let Some(input) = inbox.next().await {
         match input {
@@ -35,7 +49,9 @@ async fn doubler(ctx: NodeContext) -> Result<(), String> {
                 }
                 let copy = b.boxes.clone();
                 b.boxes.extend(copy);
-                out.put(&b, m.log_time_ns.unwrap_or(0)).await.map_err(|e| e.to_string())?;
+                out.put(&b, m.log_time_ns.unwrap_or(0))
+                    .await
+                    .map_err(|e| e.to_string())?;
             }
             Input::EndOfStream(_) => break,
         }
@@ -53,7 +69,9 @@ async fn node_processes_inputs_and_survives_garbage() {
     let input = h.publisher::<v1::Boxes>("in/boxes").await.unwrap();
 
     input.put(&boxes(2, 100), 100).await.unwrap();
-    h.put_raw("in/boxes", vec![0xff, 0xff, 0xff, 0x01, 0x02], 150).await.unwrap();
+    h.put_raw("in/boxes", vec![0xff, 0xff, 0xff, 0x01, 0x02], 150)
+        .await
+        .unwrap();
     input.put(&v1::Boxes::default(), 175).await.unwrap();
     input.put(&boxes(3, 200), 200).await.unwrap();
     h.tick(200, false).await.unwrap();
@@ -62,7 +80,10 @@ async fn node_processes_inputs_and_survives_garbage() {
     let got = out.take(2, T).await.unwrap();
     assert_eq!(got[0].1.boxes.len(), 4);
     assert_eq!(got[1].1.boxes.len(), 6);
-    assert!(out.drain().is_empty(), "garbage or headerless input produced output");
+    assert!(
+        out.drain().is_empty(),
+        "garbage or headerless input produced output"
+    );
 
     // Stats report the bad payload and the rejected message; the node is still serving.
     let status = loop {
@@ -74,7 +95,14 @@ async fn node_processes_inputs_and_survives_garbage() {
     };
     assert_eq!(status.decode_errors, 1);
     assert_eq!(status.rejected, 1);
-    assert_eq!(status.published, 2 + status.topics.iter().find(|t| t.key.starts_with("progress/")).map_or(0, |t| t.published));
+    assert_eq!(
+        status.published,
+        2 + status
+            .topics
+            .iter()
+            .find(|t| t.key.starts_with("progress/"))
+            .map_or(0, |t| t.published)
+    );
 
     input.put(&boxes(1, 300), 300).await.unwrap();
     assert_eq!(out.take(1, T).await.unwrap()[0].1.boxes.len(), 2);
@@ -94,12 +122,23 @@ async fn lockstep_progress_follows_processing_in_order() {
         h.tick(i, i == 49).await.unwrap();
     }
     let got = out.take(50, T).await.unwrap();
-    let stamps: Vec<i64> = got.iter().map(|(_, b)| b.header.as_ref().unwrap().stamp_ns).collect();
-    assert_eq!(stamps, (0..50).collect::<Vec<_>>(), "lockstep must keep every message in order");
+    let stamps: Vec<i64> = got
+        .iter()
+        .map(|(_, b)| b.header.as_ref().unwrap().stamp_ns)
+        .collect();
+    assert_eq!(
+        stamps,
+        (0..50).collect::<Vec<_>>(),
+        "lockstep must keep every message in order"
+    );
     let marks = progress.take(50, T).await.unwrap();
     for (i, (_, p)) in marks.iter().enumerate() {
         assert_eq!(p.log_time_ns, i as i64);
-        assert_eq!(p.messages, i as u64 + 1, "progress {i} reported before its input was processed");
+        assert_eq!(
+            p.messages,
+            i as u64 + 1,
+            "progress {i} reported before its input was processed"
+        );
     }
     assert!(marks[49].1.end_of_stream);
     node.await.unwrap().unwrap();
@@ -113,7 +152,10 @@ async fn latest_wins_queue_drops_oldest_and_counts() {
     let node = h
         .spawn("slow", Pace::Realtime, move |ctx| async move {
             let mut inbox = ctx.inbox::<v1::Boxes>().await.map_err(|e| e.to_string())?;
-            inbox.subscribe_with("in/boxes", Queue::LatestWins(2), |m: v1::Boxes| m).await.map_err(|e| e.to_string())?;
+            inbox
+                .subscribe_with("in/boxes", Queue::LatestWins(2), |m: v1::Boxes| m)
+                .await
+                .map_err(|e| e.to_string())?;
             ctx.announce().await.map_err(|e| e.to_string())?;
             // Busy until released: inputs pile up meanwhile.
             release_rx.await.map_err(|e| e.to_string())?;
@@ -124,7 +166,9 @@ async fn latest_wins_queue_drops_oldest_and_counts() {
                 }
             }
             let dropped = ctx.stats().topic("in/boxes").dropped;
-            done_tx.send((seen, dropped)).map_err(|_| "test gone".to_string())?;
+            done_tx
+                .send((seen, dropped))
+                .map_err(|_| "test gone".to_string())?;
             Ok(())
         })
         .await
@@ -157,7 +201,11 @@ async fn queryable_answers_and_rejects_malformed_requests() {
         })
         .await
         .unwrap();
-    let req = v1::ReplayCommand { op: v1::ReplayOp::Pause as i32, rate: 1.5, ..Default::default() };
+    let req = v1::ReplayCommand {
+        op: v1::ReplayOp::Pause as i32,
+        rate: 1.5,
+        ..Default::default()
+    };
     let replies: Vec<v1::ReplayState> = h.bus().query("control/test", &req, T).await.unwrap();
     assert_eq!(replies.len(), 1);
     assert!(replies[0].paused);

@@ -6,7 +6,11 @@ use clap::{Args, Parser, Subcommand};
 use egovox_bus::{BusConfig, Pace, SessionMode};
 
 #[derive(Parser, Debug)]
-#[command(name = "egovox", version, about = "Live 3D egocentric perception over zenoh")]
+#[command(
+    name = "egovox",
+    version,
+    about = "Live 3D egocentric perception over zenoh"
+)]
 pub struct Cli {
     /// More logging (-v debug, -vv trace); RUST_LOG overrides.
     #[arg(short, long, action = clap::ArgAction::Count)]
@@ -48,6 +52,8 @@ pub enum Command {
         #[arg(long)]
         no_gt: bool,
     },
+    /// Measure the foundation: replay drift, recorder throughput, bus throughput and latency.
+    Bench(crate::bench::BenchArgs),
     /// Control a running replayer through its queryable.
     Control {
         #[command(subcommand)]
@@ -76,9 +82,13 @@ pub enum ControlOp {
         n: u32,
     },
     /// Jump to SECONDS after the recording's start.
-    Seek { seconds: f64 },
+    Seek {
+        seconds: f64,
+    },
     /// Set the rate multiplier (0 = as fast as possible).
-    Rate { rate: f64 },
+    Rate {
+        rate: f64,
+    },
 }
 
 /// How this process joins the zenoh network.
@@ -212,7 +222,11 @@ pub struct RecordArgs {
 
 impl RecordArgs {
     pub fn to_config(&self) -> egovox_recorder::RecorderConfig {
-        let mut cfg = egovox_recorder::RecorderConfig { out: self.out.clone(), stop_on_eos: self.stop_on_eos, ..Default::default() };
+        let mut cfg = egovox_recorder::RecorderConfig {
+            out: self.out.clone(),
+            stop_on_eos: self.stop_on_eos,
+            ..Default::default()
+        };
         if !self.topics.is_empty() {
             cfg.topics = self.topics.clone();
         }

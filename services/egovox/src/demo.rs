@@ -32,7 +32,8 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
     if !recording.exists() {
         bail!("recording not found: {}", recording.display());
     }
-    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
     let out_file = args.out.join("recording.mcap");
 
     let shutdown = ShutdownToken::new();
@@ -44,7 +45,11 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
         None
     } else {
         let ctx = NodeContext::new(&bus, "recorder", args.pace, shutdown.clone()).await?;
-        let cfg = egovox_recorder::RecorderConfig { out: out_file.clone(), stop_on_eos: true, ..Default::default() };
+        let cfg = egovox_recorder::RecorderConfig {
+            out: out_file.clone(),
+            stop_on_eos: true,
+            ..Default::default()
+        };
         sinks.push("recorder".to_string());
         Some(tokio::spawn(egovox_recorder::run(ctx, cfg)))
     };
@@ -58,21 +63,44 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
         ..Default::default()
     };
     let ctx = NodeContext::new(&bus, "replayer", args.pace, shutdown.clone()).await?;
-    let replayer = tokio::spawn(egovox_replayer::run_with_handle(ctx, replay_cfg, handle.clone()));
+    let replayer = tokio::spawn(egovox_replayer::run_with_handle(
+        ctx,
+        replay_cfg,
+        handle.clone(),
+    ));
 
     let started = Instant::now();
-    let bar = demo.then(|| progress_bar(&recording));
+    let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let bar = (demo && tty).then(|| progress_bar(&recording));
+    let mut last_line = Instant::now();
     while !replayer.is_finished() {
         tokio::time::sleep(Duration::from_millis(100)).await;
-        if let Some(bar) = &bar {
-            let s = handle.status();
-            bar.set_length(s.total.max(1));
-            bar.set_position(s.published);
-            bar.set_message(format!(
-                "t={:.1}s lateness p99 {:.1} ms",
-                s.position_ns.saturating_sub(s.start_ns) as f64 / 1e9,
-                s.lateness_ms[1]
-            ));
+        if !demo {
+            continue;
+        }
+        let s = handle.status();
+        let line = format!(
+            "t={:.1}s lateness p99 {:.1} ms",
+            s.position_ns.saturating_sub(s.start_ns) as f64 / 1e9,
+            s.lateness_ms[1]
+        );
+        match &bar {
+            Some(bar) => {
+                bar.set_length(s.total.max(1));
+                bar.set_position(s.published);
+                bar.set_message(line);
+            }
+            // Not a terminal (CI, pipes): one plain line a second.
+            None if last_line.elapsed() >= Duration::from_secs(1) => {
+                last_line = Instant::now();
+                eprintln!(
+                    "[{:>6.1}s] {}/{} messages {line}",
+                    started.elapsed().as_secs_f64(),
+                    s.published,
+                    s.total
+                );
+            }
+            None => {}
         }
     }
     let replay = replayer.await.context("replayer task")??;
@@ -88,20 +116,40 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
         tracing::debug!(error = %e, "session close");
     }
 
-    println!("egovox {} — {}", if demo { "demo" } else { "run" }, recording.display());
-    println!("  pace {:?}, rate {}, wall {:.2} s for {:.2} s of recording", args.pace, args.rate, wall, replay.recording_s);
+    println!(
+        "egovox {} — {}",
+        if demo { "demo" } else { "run" },
+        recording.display()
+    );
+    println!(
+        "  pace {:?}, rate {}, wall {:.2} s for {:.2} s of recording",
+        args.pace, args.rate, wall, replay.recording_s
+    );
     println!(
         "  replayed {} messages; realtime lateness p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
         replay.published, replay.lateness_ms_p50, replay.lateness_ms_p99, replay.lateness_ms_max
     );
     println!("  {:<24} {:>10} {:>10}", "topic", "replayed", "recorded");
     for (topic, n) in &replay.per_topic {
-        let rec = record.as_ref().and_then(|r| r.per_topic.get(topic)).copied();
-        println!("  {:<24} {:>10} {:>10}", topic, n, rec.map_or("-".into(), |r| r.to_string()));
+        let rec = record
+            .as_ref()
+            .and_then(|r| r.per_topic.get(topic))
+            .copied();
+        println!(
+            "  {:<24} {:>10} {:>10}",
+            topic,
+            n,
+            rec.map_or("-".into(), |r| r.to_string())
+        );
     }
     if let Some(r) = &record {
         let lost = replay.published.saturating_sub(r.messages);
-        println!("  recorded {} messages ({} bytes) to {}; lost {lost}", r.messages, r.bytes, r.path.display());
+        println!(
+            "  recorded {} messages ({} bytes) to {}; lost {lost}",
+            r.messages,
+            r.bytes,
+            r.path.display()
+        );
         // Read it back: the output must be a complete, indexed MCAP file.
         let back = RecordingReader::open(&r.path)?;
         if back.recovery().is_some() || back.message_count() != r.messages {
@@ -114,8 +162,10 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
 fn progress_bar(recording: &Path) -> indicatif::ProgressBar {
     let bar = indicatif::ProgressBar::new(1);
     bar.set_draw_target(indicatif::ProgressDrawTarget::stderr_with_hz(10));
-    let style = indicatif::ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} msgs {msg}")
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
+    let style = indicatif::ProgressStyle::with_template(
+        "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} msgs {msg}",
+    )
+    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
     bar.set_style(style);
     bar.set_prefix(recording.display().to_string());
     bar

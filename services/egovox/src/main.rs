@@ -3,6 +3,7 @@
 //! pipeline on the shipped recording with a live progress line, and `inspect` describes a
 //! recording. Library crates do the work; this file only parses flags and wires nodes together.
 
+mod bench;
 mod cli;
 mod demo;
 
@@ -18,7 +19,10 @@ use cli::{Cli, Command, ControlOp, NodeCommand};
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     init_tracing(cli.verbose);
-    let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
+    let runtime = match tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+    {
         Ok(rt) => rt,
         Err(e) => {
             eprintln!("error: cannot start the async runtime: {e}");
@@ -42,7 +46,11 @@ fn init_tracing(verbose: u8) {
     };
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
-    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).init();
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .init();
 }
 
 async fn dispatch(cmd: Command) -> anyhow::Result<()> {
@@ -61,7 +69,12 @@ async fn dispatch(cmd: Command) -> anyhow::Result<()> {
         }
         Command::Run(a) => demo::run_pipeline(a, false).await,
         Command::Demo(a) => demo::run_pipeline(a, true).await,
-        Command::MakeRecording { out, seconds, no_points, no_gt } => {
+        Command::MakeRecording {
+            out,
+            seconds,
+            no_points,
+            no_gt,
+        } => {
             let spec = egovox_recording::testgen::TestRecordingSpec {
                 seconds,
                 with_points: !no_points,
@@ -69,25 +82,58 @@ async fn dispatch(cmd: Command) -> anyhow::Result<()> {
                 ..Default::default()
             };
             let s = egovox_recording::testgen::write_test_recording(&out, &spec)?;
-            println!("wrote {} messages ({} bytes) to {}", s.messages, s.file_bytes, out.display());
+            println!(
+                "wrote {} messages ({} bytes) to {}",
+                s.messages,
+                s.file_bytes,
+                out.display()
+            );
             Ok(())
         }
+        Command::Bench(a) => bench::run(a).await,
         Command::Control { op, bus } => {
             let bus = Bus::open(&bus.to_config()).await?;
             let cmd = match op {
-                ControlOp::Status => v1::ReplayCommand { op: v1::ReplayOp::Status as i32, ..Default::default() },
-                ControlOp::Pause => v1::ReplayCommand { op: v1::ReplayOp::Pause as i32, ..Default::default() },
-                ControlOp::Resume => v1::ReplayCommand { op: v1::ReplayOp::Resume as i32, ..Default::default() },
-                ControlOp::Step { n } => v1::ReplayCommand { op: v1::ReplayOp::Step as i32, steps: n, ..Default::default() },
-                ControlOp::Seek { seconds } => {
-                    v1::ReplayCommand { op: v1::ReplayOp::Seek as i32, seek_s: seconds, ..Default::default() }
-                }
-                ControlOp::Rate { rate } => v1::ReplayCommand { op: v1::ReplayOp::Rate as i32, rate, ..Default::default() },
+                ControlOp::Status => v1::ReplayCommand {
+                    op: v1::ReplayOp::Status as i32,
+                    ..Default::default()
+                },
+                ControlOp::Pause => v1::ReplayCommand {
+                    op: v1::ReplayOp::Pause as i32,
+                    ..Default::default()
+                },
+                ControlOp::Resume => v1::ReplayCommand {
+                    op: v1::ReplayOp::Resume as i32,
+                    ..Default::default()
+                },
+                ControlOp::Step { n } => v1::ReplayCommand {
+                    op: v1::ReplayOp::Step as i32,
+                    steps: n,
+                    ..Default::default()
+                },
+                ControlOp::Seek { seconds } => v1::ReplayCommand {
+                    op: v1::ReplayOp::Seek as i32,
+                    seek_s: seconds,
+                    ..Default::default()
+                },
+                ControlOp::Rate { rate } => v1::ReplayCommand {
+                    op: v1::ReplayOp::Rate as i32,
+                    rate,
+                    ..Default::default()
+                },
             };
-            let replies: Vec<v1::ReplayState> =
-                bus.query(egovox_proto::topics::CONTROL_REPLAY, &cmd, Duration::from_secs(5)).await?;
+            let replies: Vec<v1::ReplayState> = bus
+                .query(
+                    egovox_proto::topics::CONTROL_REPLAY,
+                    &cmd,
+                    Duration::from_secs(5),
+                )
+                .await?;
             if replies.is_empty() {
-                anyhow::bail!("no replayer answered on {}", bus.key(egovox_proto::topics::CONTROL_REPLAY));
+                anyhow::bail!(
+                    "no replayer answered on {}",
+                    bus.key(egovox_proto::topics::CONTROL_REPLAY)
+                );
             }
             for r in replies {
                 if !r.error.is_empty() {
@@ -125,8 +171,15 @@ async fn run_node(node: NodeCommand) -> anyhow::Result<()> {
         NodeCommand::Recorder(a) => {
             let bus = Bus::open(&a.bus.to_config()).await?;
             let ctx = NodeContext::new(&bus, &a.name, a.pace, shutdown).await?;
-            let s = egovox_recorder::run(ctx, a.to_config()).await.context("recorder failed")?;
-            eprintln!("recorded {} messages ({} bytes) to {}", s.messages, s.bytes, s.path.display());
+            let s = egovox_recorder::run(ctx, a.to_config())
+                .await
+                .context("recorder failed")?;
+            eprintln!(
+                "recorded {} messages ({} bytes) to {}",
+                s.messages,
+                s.bytes,
+                s.path.display()
+            );
             close(bus).await;
         }
     }

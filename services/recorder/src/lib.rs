@@ -17,7 +17,14 @@ use egovox_proto::topics;
 use egovox_recording::{Compression, RecordingWriter, WriteSummary, WriterOptions};
 
 /// Topic patterns recorded by default: the data, not the bookkeeping.
-pub const DEFAULT_TOPICS: &[&str] = &["sensor/**", "gt/**", "lifted", "pred/**", "scene/**", "eval/**"];
+pub const DEFAULT_TOPICS: &[&str] = &[
+    "sensor/**",
+    "gt/**",
+    "lifted",
+    "pred/**",
+    "scene/**",
+    "eval/**",
+];
 
 /// Recorder options (one to one with `egovox record` flags).
 #[derive(Debug, Clone)]
@@ -57,12 +64,20 @@ pub struct RecordSummary {
 }
 
 enum ToWriter {
-    Sample { topic: String, message_type: String, log_ns: u64, publish_ns: u64, payload: Vec<u8> },
+    Sample {
+        topic: String,
+        message_type: String,
+        log_ns: u64,
+        publish_ns: u64,
+        payload: Vec<u8>,
+    },
 }
 
 /// Runs the recorder until shutdown (or end of stream with `stop_on_eos`).
 pub async fn run(ctx: NodeContext, cfg: RecorderConfig) -> anyhow::Result<RecordSummary> {
-    let mut options = WriterOptions::default().with_chunk_size(cfg.chunk_size).with_compression(cfg.compression);
+    let mut options = WriterOptions::default()
+        .with_chunk_size(cfg.chunk_size)
+        .with_compression(cfg.compression);
     if !cfg.recording_id.is_empty() {
         options = options.with_recording_id(cfg.recording_id.clone());
     }
@@ -82,7 +97,10 @@ pub async fn run(ctx: NodeContext, cfg: RecorderConfig) -> anyhow::Result<Record
     ctx.announce().await?;
     tracing::info!(path = %cfg.out.display(), topics = ?cfg.topics, "recording");
 
-    let own = [topics::stats_topic(ctx.name()), topics::progress_topic(ctx.name())];
+    let own = [
+        topics::stats_topic(ctx.name()),
+        topics::progress_topic(ctx.name()),
+    ];
     let mut skipped = 0u64;
     while let Some(input) = inbox.next().await {
         let sample = match input {
@@ -90,14 +108,19 @@ pub async fn run(ctx: NodeContext, cfg: RecorderConfig) -> anyhow::Result<Record
             Input::EndOfStream(_) if cfg.stop_on_eos => break,
             Input::EndOfStream(_) => continue,
         };
-        if own.iter().any(|t| *t == sample.topic) {
+        if own.contains(&sample.topic) {
             continue;
         }
-        let Some(message_type) =
-            sample.message_type.clone().or_else(|| topics::message_type_for_topic(&sample.topic).map(str::to_string))
+        let Some(message_type) = sample
+            .message_type
+            .clone()
+            .or_else(|| topics::message_type_for_topic(&sample.topic).map(str::to_string))
         else {
             skipped += 1;
-            ctx.reject(&sample.topic, "no protobuf message type in the encoding and none known for the topic");
+            ctx.reject(
+                &sample.topic,
+                "no protobuf message type in the encoding and none known for the topic",
+            );
             continue;
         };
         let now = egovox_bus::wall_clock_ns().max(0) as u64;
@@ -122,7 +145,9 @@ pub async fn run(ctx: NodeContext, cfg: RecorderConfig) -> anyhow::Result<Record
     // On shutdown `next` returned every queued sample before `None`: nothing received is lost.
     inbox.close().await;
     drop(tx);
-    let result = writer_thread.join().map_err(|_| anyhow::anyhow!("recorder writer thread panicked"))?;
+    let result = writer_thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("recorder writer thread panicked"))?;
     ctx.close().await;
     let summary = result?;
     Ok(RecordSummary {
@@ -141,10 +166,17 @@ fn write_loop(
 ) -> anyhow::Result<WriteSummary> {
     let mut failure: Option<anyhow::Error> = None;
     for msg in rx.iter() {
-        let ToWriter::Sample { topic, message_type, log_ns, publish_ns, payload } = msg;
+        let ToWriter::Sample {
+            topic,
+            message_type,
+            log_ns,
+            publish_ns,
+            payload,
+        } = msg;
         if let Err(e) = writer.write(&topic, &message_type, log_ns, publish_ns, &payload) {
             tracing::error!(path = %out.display(), topic, "recording stopped, samples from here on are lost: {e}");
-            failure = Some(anyhow::Error::new(e).context(format!("write to {} failed", out.display())));
+            failure =
+                Some(anyhow::Error::new(e).context(format!("write to {} failed", out.display())));
             break;
         }
     }

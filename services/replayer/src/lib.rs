@@ -198,7 +198,9 @@ pub async fn run_with_handle(
         bail!("recording has no messages: {}", cfg.recording.display());
     };
     let win_start = first_ns + cfg.start_s.map_or(0, |s| (s.max(0.0) * 1e9) as u64);
-    let win_end = cfg.end_s.map_or(last_ns + 1, |s| first_ns + (s.max(0.0) * 1e9) as u64);
+    let win_end = cfg
+        .end_s
+        .map_or(last_ns + 1, |s| first_ns + (s.max(0.0) * 1e9) as u64);
     if win_end <= win_start {
         bail!("--end must be after --start");
     }
@@ -207,7 +209,11 @@ pub async fn run_with_handle(
     } else {
         TopicFilter::globs(&cfg.topics).context("bad --topics pattern")?
     };
-    let filter = ReadFilter { start_ns: Some(win_start), end_ns: Some(win_end), topics: topic_filter };
+    let filter = ReadFilter {
+        start_ns: Some(win_start),
+        end_ns: Some(win_end),
+        topics: topic_filter,
+    };
     let total = count_in_window(&reader, &filter)?;
 
     // One publisher per recorded topic, encoding naming the protobuf type.
@@ -217,13 +223,22 @@ pub async fn run_with_handle(
             continue;
         }
         let enc = Encoding::APPLICATION_PROTOBUF.with_schema(ch.message_type.to_string());
-        publishers.insert(ch.topic.to_string(), ctx.raw_publisher(&ch.topic, enc).await?);
+        publishers.insert(
+            ch.topic.to_string(),
+            ctx.raw_publisher(&ch.topic, enc).await?,
+        );
     }
-    let clock = ctx.publisher::<v1::ReplayClock>(topics::REPLAY_CLOCK).await?;
+    let clock = ctx
+        .publisher::<v1::ReplayClock>(topics::REPLAY_CLOCK)
+        .await?;
     let progress = SinkProgress::subscribe(&ctx).await?;
     let _control = {
         let h = handle.clone();
-        ctx.bus().serve(topics::CONTROL_REPLAY, move |cmd: v1::ReplayCommand| h.apply(&cmd)).await?
+        ctx.bus()
+            .serve(topics::CONTROL_REPLAY, move |cmd: v1::ReplayCommand| {
+                h.apply(&cmd)
+            })
+            .await?
     };
     {
         let mut c = handle.lock();
@@ -325,16 +340,24 @@ pub async fn run_with_handle(
                 if cfg.pace == Pace::Realtime && rate > 0.0 {
                     let (wall0, log0) = *base.get_or_insert((Instant::now(), msg.log_time_ns));
                     let due = wall0
-                        + Duration::from_secs_f64(msg.log_time_ns.saturating_sub(log0) as f64 / 1e9 / rate);
-                    let now = Instant::now();
-                    if due > now {
+                        + Duration::from_secs_f64(
+                            msg.log_time_ns.saturating_sub(log0) as f64 / 1e9 / rate,
+                        );
+                    // tokio timers tick in whole milliseconds: sleep to just before the due
+                    // time, then yield until it, so publications land within microseconds.
+                    let coarse = due.checked_sub(Duration::from_micros(1500)).unwrap_or(due);
+                    if coarse > Instant::now() {
                         tokio::select! {
-                            _ = tokio::time::sleep_until(due) => {}
+                            _ = tokio::time::sleep_until(coarse) => {}
                             _ = handle.wake.notified() => continue,
                             _ = ctx.shutdown_token().cancelled() => break 'outer,
                         }
                     }
-                    lateness.push(Instant::now().saturating_duration_since(due).as_secs_f64() * 1e3);
+                    while Instant::now() < due {
+                        tokio::task::yield_now().await;
+                    }
+                    lateness
+                        .push(Instant::now().saturating_duration_since(due).as_secs_f64() * 1e3);
                 }
                 break;
             }
@@ -359,13 +382,19 @@ pub async fn run_with_handle(
                 _ = ctx.shutdown_token().cancelled() => break 'outer,
             }
         }
-        let Some(publisher) = publishers.get(&*msg.topic) else { continue };
+        let Some(publisher) = publishers.get(&*msg.topic) else {
+            continue;
+        };
         publisher.put(msg.data, log_ns).await?;
         published += 1;
         last_log_ns = log_ns;
         *per_topic.entry(msg.topic.to_string()).or_default() += 1;
         let tick = v1::ReplayClock {
-            header: Some(v1::Header { stamp_ns: log_ns as i64, seq: published, recording_id: String::new() }),
+            header: Some(v1::Header {
+                stamp_ns: log_ns as i64,
+                seq: published,
+                recording_id: String::new(),
+            }),
             log_time_ns: log_ns as i64,
             messages: published,
             end_of_stream: false,
@@ -384,7 +413,11 @@ pub async fn run_with_handle(
 
     // End of stream: sinks finish what they have; in lockstep we wait for their last mark.
     let eos = v1::ReplayClock {
-        header: Some(v1::Header { stamp_ns: last_log_ns as i64, seq: published + 1, recording_id: String::new() }),
+        header: Some(v1::Header {
+            stamp_ns: last_log_ns as i64,
+            seq: published + 1,
+            recording_id: String::new(),
+        }),
         log_time_ns: last_log_ns as i64,
         messages: published,
         end_of_stream: true,
@@ -499,14 +532,22 @@ impl SinkProgress {
             .session()
             .declare_subscriber(key.clone())
             .callback(move |sample| {
-                if let Ok(p) = egovox_bus::decode::<v1::Progress>("progress/*", &sample.payload().to_bytes()) {
-                    m.lock().unwrap_or_else(|e| e.into_inner()).insert(p.node.clone(), p);
+                if let Ok(p) =
+                    egovox_bus::decode::<v1::Progress>("progress/*", &sample.payload().to_bytes())
+                {
+                    m.lock()
+                        .unwrap_or_else(|e| e.into_inner())
+                        .insert(p.node.clone(), p);
                     c.notify_waiters();
                 }
             })
             .await
             .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))?;
-        Ok(Self { marks, changed, _sub: sub })
+        Ok(Self {
+            marks,
+            changed,
+            _sub: sub,
+        })
     }
 
     fn check(&self, nodes: &[String], ok: impl Fn(&v1::Progress) -> bool) -> bool {
@@ -514,7 +555,13 @@ impl SinkProgress {
         nodes.iter().all(|n| marks.get(n).is_some_and(&ok))
     }
 
-    async fn wait(&self, nodes: &[String], what: &str, timeout: Duration, ok: impl Fn(&v1::Progress) -> bool) -> anyhow::Result<()> {
+    async fn wait(
+        &self,
+        nodes: &[String],
+        what: &str,
+        timeout: Duration,
+        ok: impl Fn(&v1::Progress) -> bool,
+    ) -> anyhow::Result<()> {
         let deadline = Instant::now() + timeout;
         loop {
             let notified = self.changed.notified();
@@ -525,21 +572,35 @@ impl SinkProgress {
             }
             if tokio::time::timeout_at(deadline, notified).await.is_err() {
                 let marks = self.marks.lock().unwrap_or_else(|e| e.into_inner());
-                let seen: Vec<String> =
-                    nodes.iter().map(|n| format!("{n}={:?}", marks.get(n).map(|p| p.log_time_ns))).collect();
-                bail!("no progress from sinks within {timeout:?} waiting for {what} (last marks: {})", seen.join(", "));
+                let seen: Vec<String> = nodes
+                    .iter()
+                    .map(|n| format!("{n}={:?}", marks.get(n).map(|p| p.log_time_ns)))
+                    .collect();
+                bail!(
+                    "no progress from sinks within {timeout:?} waiting for {what} (last marks: {})",
+                    seen.join(", ")
+                );
             }
         }
     }
 
-    async fn wait_all(&self, nodes: &[String], log_time_ns: i64, timeout: Duration) -> anyhow::Result<()> {
+    async fn wait_all(
+        &self,
+        nodes: &[String],
+        log_time_ns: i64,
+        timeout: Duration,
+    ) -> anyhow::Result<()> {
         if self.check(nodes, |p| p.log_time_ns >= log_time_ns) {
             return Ok(());
         }
-        self.wait(nodes, &format!("log time {log_time_ns}"), timeout, |p| p.log_time_ns >= log_time_ns).await
+        self.wait(nodes, &format!("log time {log_time_ns}"), timeout, |p| {
+            p.log_time_ns >= log_time_ns
+        })
+        .await
     }
 
     async fn wait_eos(&self, nodes: &[String], timeout: Duration) -> anyhow::Result<()> {
-        self.wait(nodes, "end of stream", timeout, |p| p.end_of_stream).await
+        self.wait(nodes, "end of stream", timeout, |p| p.end_of_stream)
+            .await
     }
 }
