@@ -110,6 +110,12 @@ impl BusConfig {
                 self.multicast_scouting.to_string(),
             )?;
         }
+        if self.config_file.is_none() {
+            // Realtime publishers are express + Drop: each sample takes a whole batch of the TX
+            // queue, and zenoh's default of 2 batches per priority drops the frames of cameras
+            // that fire together (plus their clock ticks) whenever the TX task is late by 1 ms.
+            set(&mut cfg, "transport/link/tx/queue/size/data", "16".into())?;
+        }
         if self.shared_memory {
             set(&mut cfg, "transport/shared_memory/enabled", "true".into())?;
         } else if self.config_file.is_none() {
@@ -134,6 +140,10 @@ mod tests {
         assert_eq!(cfg.get_json("mode").unwrap(), "\"peer\"");
         assert_eq!(cfg.get_json("scouting/multicast/enabled").unwrap(), "false");
         assert_eq!(cfg.get_json("listen/endpoints").unwrap(), "[]");
+        assert_eq!(
+            cfg.get_json("transport/link/tx/queue/size/data").unwrap(),
+            "16"
+        );
     }
 
     #[test]

@@ -5,8 +5,9 @@
 //! are in place: no sleeps), then lets the test publish inputs, send clock ticks and read
 //! what the node published.
 
-use std::sync::Arc;
+use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use egovox_proto::{Named, topics, v1};
@@ -23,6 +24,15 @@ pub struct Harness {
     stats: Arc<NodeStats>,
     clock: Publisher<v1::ReplayClock>,
     clock_seq: AtomicU64,
+    progress: Arc<ProgressMarks>,
+    _progress_sub: zenoh::pubsub::Subscriber<()>,
+}
+
+/// The latest progress mark of every node, followed from the start so none is missed.
+#[derive(Default)]
+struct ProgressMarks {
+    latest: Mutex<HashMap<String, v1::Progress>>,
+    changed: tokio::sync::Notify,
 }
 
 impl Harness {
@@ -42,12 +52,32 @@ impl Harness {
         let clock = bus
             .publisher(topics::REPLAY_CLOCK, Qos::lockstep(), stats.clone())
             .await?;
+        let progress = Arc::new(ProgressMarks::default());
+        let marks = progress.clone();
+        let key = bus.key(&topics::progress_topic("*"));
+        let progress_sub = bus
+            .session()
+            .declare_subscriber(key.clone())
+            .callback(move |sample| {
+                if let Ok(p) =
+                    crate::decode::<v1::Progress>("progress/*", &sample.payload().to_bytes())
+                {
+                    let mut latest = marks.latest.lock().unwrap_or_else(|e| e.into_inner());
+                    latest.insert(p.node.clone(), p);
+                    drop(latest);
+                    marks.changed.notify_waiters();
+                }
+            })
+            .await
+            .map_err(zerr(format!("progress subscriber {key}")))?;
         Ok(Self {
             bus,
             shutdown: CancellationToken::new(),
             stats,
             clock,
             clock_seq: AtomicU64::new(0),
+            progress,
+            _progress_sub: progress_sub,
         })
     }
 
@@ -141,26 +171,38 @@ impl Harness {
         Ok(Capture { rx, _sub: sub })
     }
 
-    /// Waits until `node` reports progress at or beyond `log_time_ns`.
+    /// Waits until `node` reports (or has reported, since the harness opened) progress at or
+    /// beyond `log_time_ns`.
     pub async fn wait_progress(
         &self,
         node: &str,
         log_time_ns: i64,
         timeout: Duration,
     ) -> Result<v1::Progress, BusError> {
-        let mut cap = self
-            .capture::<v1::Progress>(&topics::progress_topic(node))
-            .await?;
+        let deadline = tokio::time::Instant::now() + timeout;
         loop {
-            match cap.next(timeout).await {
-                Some((_, _, Ok(p))) if p.log_time_ns >= log_time_ns => return Ok(p),
-                Some(_) => continue,
-                None => {
-                    return Err(BusError::Timeout {
-                        what: format!("progress of {node} to {log_time_ns}"),
-                        after: timeout,
-                    });
-                }
+            let changed = self.progress.changed.notified();
+            tokio::pin!(changed);
+            changed.as_mut().enable();
+            let reached = {
+                let latest = self
+                    .progress
+                    .latest
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner());
+                latest
+                    .get(node)
+                    .filter(|p| p.log_time_ns >= log_time_ns)
+                    .cloned()
+            };
+            if let Some(p) = reached {
+                return Ok(p);
+            }
+            if tokio::time::timeout_at(deadline, changed).await.is_err() {
+                return Err(BusError::Timeout {
+                    what: format!("progress of {node} to {log_time_ns}"),
+                    after: timeout,
+                });
             }
         }
     }

@@ -86,10 +86,18 @@ async fn node_processes_inputs_and_survives_garbage() {
     );
 
     // Stats report the bad payload and the rejected message; the node is still serving.
+    // (The first snapshot is taken whenever the stats task first runs, possibly mid-input: wait
+    // for one taken after the node handled every input.)
+    let outputs = |s: &v1::NodeStatus| {
+        s.topics
+            .iter()
+            .find(|t| t.key == "out/boxes")
+            .map_or(0, |t| t.published)
+    };
     let status = loop {
         let (_, _, s) = stats.next(T).await.expect("stats published every second");
         let s = s.unwrap();
-        if s.received >= 4 {
+        if s.received >= 4 && s.rejected >= 1 && outputs(&s) >= 2 {
             break s;
         }
     };

@@ -14,7 +14,7 @@ use std::sync::mpsc;
 use anyhow::Context;
 use egovox_bus::{Input, NodeContext, Queue, RawSample};
 use egovox_proto::topics;
-use egovox_recording::{Compression, RecordingWriter, WriteSummary, WriterOptions};
+use egovox_recording::{Compression, RecordingError, RecordingWriter, WriteSummary, WriterOptions};
 
 /// Topic patterns recorded by default: the data, not the bookkeeping.
 pub const DEFAULT_TOPICS: &[&str] = &[
@@ -59,7 +59,8 @@ pub struct RecordSummary {
     pub messages: u64,
     pub bytes: u64,
     pub per_topic: BTreeMap<String, u64>,
-    /// Samples whose message type was unknown (no schema to write).
+    /// Samples not recorded: no known message type (no schema to write), or a type the topic
+    /// was not recorded with.
     pub skipped: u64,
 }
 
@@ -90,9 +91,10 @@ pub async fn run(ctx: NodeContext, cfg: RecorderConfig) -> anyhow::Result<Record
     }
     let (tx, rx) = mpsc::channel::<ToWriter>();
     let out = cfg.out.clone();
+    let writer_ctx = ctx.clone();
     let writer_thread = std::thread::Builder::new()
         .name("recorder-write".into())
-        .spawn(move || write_loop(writer, rx, out))
+        .spawn(move || write_loop(writer, rx, out, writer_ctx))
         .context("cannot start the writer thread")?;
     ctx.announce().await?;
     tracing::info!(path = %cfg.out.display(), topics = ?cfg.topics, "recording");
@@ -149,22 +151,26 @@ pub async fn run(ctx: NodeContext, cfg: RecorderConfig) -> anyhow::Result<Record
         .join()
         .map_err(|_| anyhow::anyhow!("recorder writer thread panicked"))?;
     ctx.close().await;
-    let summary = result?;
+    let (summary, refused) = result?;
     Ok(RecordSummary {
         path: cfg.out,
         messages: summary.messages,
         bytes: summary.file_bytes,
         per_topic: summary.topics,
-        skipped,
+        skipped: skipped + refused,
     })
 }
 
+/// Writes samples until the channel closes; returns the summary and how many samples the file
+/// refused (rejected through `ctx`, the recording goes on).
 fn write_loop(
     mut writer: RecordingWriter,
     rx: mpsc::Receiver<ToWriter>,
     out: PathBuf,
-) -> anyhow::Result<WriteSummary> {
+    ctx: NodeContext,
+) -> anyhow::Result<(WriteSummary, u64)> {
     let mut failure: Option<anyhow::Error> = None;
+    let mut refused = 0u64;
     for msg in rx.iter() {
         let ToWriter::Sample {
             topic,
@@ -173,11 +179,24 @@ fn write_loop(
             publish_ns,
             payload,
         } = msg;
-        if let Err(e) = writer.write(&topic, &message_type, log_ns, publish_ns, &payload) {
-            tracing::error!(path = %out.display(), topic, "recording stopped, samples from here on are lost: {e}");
-            failure =
-                Some(anyhow::Error::new(e).context(format!("write to {} failed", out.display())));
-            break;
+        match writer.write(&topic, &message_type, log_ns, publish_ns, &payload) {
+            Ok(()) => {}
+            // One bad sample (a type outside egovox.v1, a topic changing type) is rejected; the
+            // file is fine and recording goes on.
+            Err(
+                e @ (RecordingError::UnknownMessageType { .. }
+                | RecordingError::ChannelMismatch { .. }),
+            ) => {
+                refused += 1;
+                ctx.reject(&topic, &e.to_string());
+            }
+            Err(e) => {
+                tracing::error!(path = %out.display(), topic, "recording stopped, samples from here on are lost: {e}");
+                failure = Some(
+                    anyhow::Error::new(e).context(format!("write to {} failed", out.display())),
+                );
+                break;
+            }
         }
     }
     let finished = writer.finish();
@@ -187,5 +206,6 @@ fn write_loop(
         }
         return Err(e);
     }
-    finished.with_context(|| format!("cannot finish recording {}", out.display()))
+    let summary = finished.with_context(|| format!("cannot finish recording {}", out.display()))?;
+    Ok((summary, refused))
 }
