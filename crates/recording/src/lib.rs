@@ -12,6 +12,7 @@
 
 mod codec;
 mod error;
+pub mod import;
 mod inspect;
 mod messages;
 mod pipeline;

@@ -52,6 +52,12 @@ pub enum Command {
         #[arg(long)]
         no_gt: bool,
     },
+    /// Import an Aria dataset folder (ASE, MPS, ADT; VRS images) into an MCAP recording.
+    Import(crate::import_cmd::ImportArgs),
+    /// Export a channel of a recording to a file format of the reference tools.
+    Export(crate::import_cmd::ExportArgs),
+    /// Simulate ASE-like egocentric scenes with ground truth (one seed, or a train/val split).
+    Sim(crate::sim_cmd::SimArgs),
     /// Measure the foundation: replay drift, recorder throughput, bus throughput and latency.
     Bench(crate::bench::BenchArgs),
     /// Control a running replayer through its queryable.

@@ -6,6 +6,8 @@
 mod bench;
 mod cli;
 mod demo;
+mod import_cmd;
+mod sim_cmd;
 
 use std::time::Duration;
 
@@ -91,6 +93,10 @@ async fn dispatch(cmd: Command) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Bench(a) => bench::run(a).await,
+        // File work plus child processes: keep it off the async workers.
+        Command::Import(a) => blocking(move || import_cmd::run(a)).await,
+        Command::Export(a) => blocking(move || import_cmd::run_export(a)).await,
+        Command::Sim(a) => blocking(move || sim_cmd::run(a)).await,
         Command::Control { op, bus } => {
             let bus = Bus::open(&bus.to_config()).await?;
             let cmd = match op {
@@ -151,6 +157,12 @@ async fn dispatch(cmd: Command) -> anyhow::Result<()> {
             Ok(())
         }
     }
+}
+
+async fn blocking(f: impl FnOnce() -> anyhow::Result<()> + Send + 'static) -> anyhow::Result<()> {
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(|e| anyhow::anyhow!("worker thread failed: {e}"))?
 }
 
 /// Runs one node as its own process until it finishes or SIGINT/SIGTERM.

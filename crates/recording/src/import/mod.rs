@@ -1,0 +1,332 @@
+//! Importers of real Project Aria data into egovox recordings, and the export of boxes to efm3d's
+//! CSV format.
+//!
+//! Three source layouts, each written as one MCAP recording of egovox.v1 messages in a z-up world
+//! (gravity -z), poses `T_a_b`, quaternions (w, x, y, z):
+//!
+//! * [`ImportKind::Ase`]: an Aria Synthetic Environments scene folder (also what egovox's
+//!   simulator writes): RGB JPEGs kept byte for byte, ray-distance depth, semi-dense points and
+//!   observations, GT boxes from `gt_scene_obbs.csv` or the scene language, `gt_mesh.ply`.
+//! * [`ImportKind::Mps`]: MPS SLAM outputs (closed-loop trajectory, semi-dense points and
+//!   observations, online calibration), optionally with the recording's VRS for images.
+//! * [`ImportKind::Adt`]: an Aria Digital Twin sequence: trajectory and object poses rotated from
+//!   ADT's Y-up world to z-up ([`trajectory::r_zup_yup`]), GT boxes, GT depth when present, and
+//!   the images of `video.vrs` with their factory calibrations.
+//!
+//! VRS is read by the official `projectaria-tools` Python package through
+//! `tools/vrs_export.py` (module [`vrs`]). Bad input is an error naming file, line and column, or
+//! a warning when a row can be skipped; every skipped row is counted in the [`ImportReport`].
+
+mod adt;
+mod ase;
+pub mod calib;
+mod csv;
+pub mod error;
+pub mod images;
+mod mps;
+pub mod obb_csv;
+pub mod ply;
+pub mod points;
+pub mod report;
+mod sink;
+pub mod taxonomy;
+pub mod trajectory;
+pub mod vrs;
+
+use std::path::{Path, PathBuf};
+
+use egovox_geom::{CameraCalibration, Se3};
+use egovox_proto::v1;
+use nalgebra::Vector3;
+
+pub use adt::import_adt;
+pub use ase::import_ase;
+pub use error::{ImportError, Location, PIP_INSTALL};
+pub use mps::import_mps;
+pub use obb_csv::{ExportSummary, OBB_CSV_HEADER, ObbRow, export_obbs, read_obb_csv};
+pub use report::{Diagnostics, ImportReport, InputSummary, Warning};
+pub use vrs::PythonConfig;
+
+use crate::writer::WriterOptions;
+use trajectory::{PoseAt, Trajectory};
+
+/// Which source layout to import.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ImportKind {
+    /// Aria Synthetic Environments scene folder (or the egovox simulator's output).
+    Ase,
+    /// MPS SLAM output folder.
+    Mps,
+    /// Aria Digital Twin sequence folder.
+    Adt,
+}
+
+impl ImportKind {
+    /// `ase`, `mps` or `adt`.
+    pub fn name(self) -> &'static str {
+        match self {
+            ImportKind::Ase => "ase",
+            ImportKind::Mps => "mps",
+            ImportKind::Adt => "adt",
+        }
+    }
+}
+
+impl std::str::FromStr for ImportKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.to_ascii_lowercase().as_str() {
+            "ase" => Ok(ImportKind::Ase),
+            "mps" => Ok(ImportKind::Mps),
+            "adt" => Ok(ImportKind::Adt),
+            other => Err(format!("unknown import kind `{other}` (ase, mps, adt)")),
+        }
+    }
+}
+
+/// How an import runs. `Default` is what `egovox import` does without flags.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ImportOptions {
+    /// Recording id in every header (default: the source folder's name).
+    pub recording_id: Option<String>,
+    /// VRS recording for images: MPS imports it only when given; ADT defaults to `video.vrs`.
+    pub vrs: Option<PathBuf>,
+    /// ADT depth VRS (default: `depth_images.vrs` in the sequence folder, when present).
+    pub depth_vrs: Option<PathBuf>,
+    /// Import no images even when a VRS file is there (ADT: boxes only).
+    pub no_images: bool,
+    /// Resize RGB frames to N x N (calibration rescaled); None keeps the native size.
+    pub resize_rgb: Option<u32>,
+    /// Resize SLAM frames to W x H (same factor on both axes); None keeps the native size.
+    pub resize_slam: Option<(u32, u32)>,
+    /// JPEG quality of re-encoded images (VRS frames, resized images), 1-100 (default 90).
+    pub jpeg_quality: u8,
+    /// Turn every warning into an error.
+    pub strict: bool,
+    /// At most this many points per `PointObservations` (EFM3D: 20,000).
+    pub max_points_per_frame: usize,
+    /// A frame at most this far outside the trajectory takes the end pose (default 20 ms);
+    /// farther ones are skipped.
+    pub pose_tolerance_ns: i64,
+    /// Frames between trajectory samples farther apart than this are skipped (default 100 ms).
+    pub max_pose_gap_ns: i64,
+    /// MPS without VRS: write image-less `CameraFrame`s (pose + online calibration) at the
+    /// online calibration times (default true).
+    pub pose_only_frames: bool,
+    /// Python interpreter and exporter location for VRS.
+    pub python: PythonConfig,
+    /// Output layout (the recording id above replaces the one here).
+    pub writer: WriterOptions,
+}
+
+impl Default for ImportOptions {
+    fn default() -> Self {
+        Self {
+            recording_id: None,
+            vrs: None,
+            depth_vrs: None,
+            no_images: false,
+            resize_rgb: None,
+            resize_slam: None,
+            jpeg_quality: 90,
+            strict: false,
+            max_points_per_frame: points::EFM3D_MAX_POINTS_PER_FRAME,
+            pose_tolerance_ns: 20_000_000,
+            max_pose_gap_ns: 100_000_000,
+            pose_only_frames: true,
+            python: PythonConfig::default(),
+            writer: WriterOptions::default(),
+        }
+    }
+}
+
+impl ImportOptions {
+    /// The resize target of a stream, when one is set.
+    pub fn target_size(&self, stream: &str) -> Option<(u32, u32)> {
+        if stream == "rgb" {
+            self.resize_rgb.map(|n| (n, n))
+        } else {
+            self.resize_slam
+        }
+    }
+
+    fn validate(&self) -> Result<(), ImportError> {
+        let bad = |detail: String| Err(ImportError::Options { detail });
+        if self.resize_rgb == Some(0) || self.resize_slam.is_some_and(|(w, h)| w == 0 || h == 0) {
+            return bad("resize targets must be at least 1 pixel".into());
+        }
+        if !(1..=100).contains(&self.jpeg_quality) {
+            return bad(format!(
+                "JPEG quality {} is not in 1..=100",
+                self.jpeg_quality
+            ));
+        }
+        if self.max_points_per_frame == 0 {
+            return bad("max points per frame must be positive".into());
+        }
+        if self.pose_tolerance_ns < 0 || self.max_pose_gap_ns <= 0 {
+            return bad("pose tolerance must be >= 0 and the maximum gap > 0".into());
+        }
+        Ok(())
+    }
+
+    fn recording_id_for(&self, src: &Path, kind: ImportKind) -> String {
+        self.recording_id.clone().unwrap_or_else(|| {
+            let name = src
+                .canonicalize()
+                .ok()
+                .and_then(|p| p.file_name().map(|n| n.to_string_lossy().to_string()))
+                .unwrap_or_else(|| "import".into());
+            format!("{}-{name}", kind.name())
+        })
+    }
+}
+
+/// Imports `src` (a folder of the given layout) into the recording `out`.
+pub fn import(
+    kind: ImportKind,
+    src: &Path,
+    out: &Path,
+    options: &ImportOptions,
+) -> Result<ImportReport, ImportError> {
+    match kind {
+        ImportKind::Ase => import_ase(src, out, options),
+        ImportKind::Mps => import_mps(src, out, options),
+        ImportKind::Adt => import_adt(src, out, options),
+    }
+}
+
+/// Checks that the source folder exists.
+fn source_dir(src: &Path) -> Result<(), ImportError> {
+    if src.is_dir() {
+        Ok(())
+    } else {
+        Err(ImportError::MissingFile {
+            path: src.to_path_buf(),
+            what: "the source folder".into(),
+        })
+    }
+}
+
+/// The pose of a frame at `t_ns`, with a warning when it was clamped; None (with a warning) when
+/// the trajectory does not cover the time. `at` names the frame in messages.
+fn frame_pose(
+    traj: &Trajectory,
+    t_ns: i64,
+    at: &Location,
+    what: &str,
+    options: &ImportOptions,
+    diag: &mut Diagnostics,
+) -> Result<Option<(Se3, Vector3<f64>)>, ImportError> {
+    match traj.pose_at(t_ns, options.pose_tolerance_ns, options.max_pose_gap_ns) {
+        PoseAt::Interpolated { pose, gravity } => Ok(Some((pose, gravity))),
+        PoseAt::Clamped {
+            pose,
+            gravity,
+            outside_ns,
+        } => {
+            diag.warn(
+                at.clone(),
+                format!(
+                    "{what} at {t_ns} ns is {:.3} ms outside the trajectory {}; the nearest trajectory pose is used",
+                    outside_ns as f64 * 1e-6,
+                    traj.path.display()
+                ),
+            )?;
+            Ok(Some((pose, gravity)))
+        }
+        PoseAt::OutOfRange { outside_ns } => {
+            diag.warn(
+                at.clone(),
+                format!(
+                    "{what} at {t_ns} ns is {:.3} ms outside the trajectory {} (tolerance {:.1} ms); skipped",
+                    outside_ns as f64 * 1e-6,
+                    traj.path.display(),
+                    options.pose_tolerance_ns as f64 * 1e-6
+                ),
+            )?;
+            Ok(None)
+        }
+        PoseAt::Gap { gap_ns } => {
+            diag.warn(
+                at.clone(),
+                format!(
+                    "{what} at {t_ns} ns falls in a {:.1} ms gap of the trajectory {} (maximum {:.1} ms); skipped",
+                    gap_ns as f64 * 1e-6,
+                    traj.path.display(),
+                    options.max_pose_gap_ns as f64 * 1e-6
+                ),
+            )?;
+            Ok(None)
+        }
+    }
+}
+
+/// A camera frame message.
+#[expect(
+    clippy::too_many_arguments,
+    reason = "one argument per CameraFrame field"
+)]
+fn camera_frame(
+    header: Option<v1::Header>,
+    stream: &str,
+    image: Option<v1::Image>,
+    calibration: &CameraCalibration,
+    t_world_device: &Se3,
+    gravity_world: &Vector3<f64>,
+    exposure_ns: i64,
+    serial: Option<&str>,
+) -> v1::CameraFrame {
+    let mut cal = v1::CameraCalibration::from(calibration);
+    if let Some(s) = serial {
+        cal.serial = s.to_string();
+    }
+    v1::CameraFrame {
+        header,
+        stream: stream.to_string(),
+        image,
+        calibration: Some(cal),
+        t_world_device: Some(t_world_device.into()),
+        gravity_world: Some((*gravity_world).into()),
+        exposure_ns,
+    }
+}
+
+/// Turns raw 8-bit pixels into a stored image: resized (area filter) to `target` when given,
+/// then JPEG-encoded. Returns the image and the calibration for its size.
+fn encode_frame(
+    pixels: &[u8],
+    (w, h, channels): (u32, u32, u32),
+    calibration: &CameraCalibration,
+    target: Option<(u32, u32)>,
+    quality: u8,
+    at: &Path,
+) -> Result<(v1::Image, CameraCalibration), ImportError> {
+    let img_err = |detail: String| ImportError::Image {
+        path: at.to_path_buf(),
+        detail,
+    };
+    let native = calib::rescale_to(calibration, w, h).map_err(img_err)?;
+    let (pixels, w, h, cal) = match target {
+        Some((tw, th)) if (tw, th) != (w, h) => {
+            let cal = calib::rescale_to(&native, tw, th).map_err(img_err)?;
+            (
+                std::borrow::Cow::Owned(images::area_resize(pixels, w, h, channels, tw, th)),
+                tw,
+                th,
+                cal,
+            )
+        }
+        _ => (std::borrow::Cow::Borrowed(pixels), w, h, native),
+    };
+    let data = images::encode_jpeg(&pixels, w, h, channels, quality).map_err(img_err)?;
+    Ok((
+        v1::Image {
+            encoding: v1::ImageEncoding::Jpeg as i32,
+            width: w,
+            height: h,
+            data,
+        },
+        cal,
+    ))
+}

@@ -1,0 +1,211 @@
+//! efm3d's oriented-box CSV (`snippet_obbs.csv`, `tracked_scene_obbs.csv`, `gt_scene_obbs.csv`):
+//! writing any `Boxes` channel of a recording in that format, and reading it back.
+//!
+//! One row per box per message; `time_ns` is the message's header stamp, the pose is
+//! `T_world_object` (quaternion w, x, y, z), `scale_*` are full side lengths, `name` the class
+//! name, `instance` the instance id, `sem_id` the class id and `prob` the probability. Floats are
+//! written in Rust's shortest round-trip form, so reading a written file gives the same values.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use egovox_proto::v1;
+
+use super::csv::{CsvReader, quote};
+use super::error::ImportError;
+use super::report::Diagnostics;
+use crate::{ReadFilter, RecordingReader, TopicFilter};
+
+/// Header of the efm3d OBB CSV.
+pub const OBB_CSV_HEADER: &str = "time_ns,tx_world_object,ty_world_object,tz_world_object,qw_world_object,qx_world_object,qy_world_object,qz_world_object,scale_x,scale_y,scale_z,name,instance,sem_id,prob";
+
+/// One row: a box at a time.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObbRow {
+    /// `time_ns`.
+    pub time_ns: i64,
+    /// The box.
+    pub obb: v1::OrientedBox,
+}
+
+/// Writes one CSV row per box.
+pub fn write_obb_rows<'a, W: Write>(
+    mut w: W,
+    rows: impl IntoIterator<Item = (i64, &'a v1::OrientedBox)>,
+) -> std::io::Result<u64> {
+    writeln!(w, "{OBB_CSV_HEADER}")?;
+    let mut n = 0;
+    for (t, b) in rows {
+        let p = b.t_world_object.unwrap_or_default();
+        let s = b.size.unwrap_or_default();
+        writeln!(
+            w,
+            "{t},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            p.tx,
+            p.ty,
+            p.tz,
+            p.qw,
+            p.qx,
+            p.qy,
+            p.qz,
+            s.x,
+            s.y,
+            s.z,
+            quote(&b.class_name),
+            b.instance_id,
+            b.class_id,
+            b.probability
+        )?;
+        n += 1;
+    }
+    w.flush()?;
+    Ok(n)
+}
+
+/// Reads an efm3d OBB CSV; any bad row is an error naming file, line and column.
+pub fn read_obb_csv(path: &Path) -> Result<Vec<ObbRow>, ImportError> {
+    read_obb_csv_with(path, &mut Diagnostics::new(true))
+}
+
+/// Reads an efm3d OBB CSV, skipping rows with non-finite values or invalid poses or sizes (a
+/// warning each, or an error when `diag` is strict).
+pub(crate) fn read_obb_csv_with(
+    path: &Path,
+    diag: &mut Diagnostics,
+) -> Result<Vec<ObbRow>, ImportError> {
+    let mut r = CsvReader::open(path)?;
+    let names: Vec<&str> = OBB_CSV_HEADER.split(',').collect();
+    let cols: Vec<usize> = names
+        .iter()
+        .map(|n| r.column(n))
+        .collect::<Result<_, _>>()?;
+    let mut out = Vec::new();
+    let mut rows = 0;
+    'rows: while r.next_row()? {
+        rows += 1;
+        let time_ns = r.i64(cols[0])?;
+        let mut v = [0f64; 10];
+        for k in 0..10 {
+            v[k] = r.f64(cols[k + 1])?;
+            if !v[k].is_finite() {
+                diag.skip_row(
+                    r.at(cols[k + 1]),
+                    "non-finite value",
+                    format!("`{}` is not finite; box skipped", r.str(cols[k + 1])),
+                )?;
+                continue 'rows;
+            }
+        }
+        let prob = r.f64(cols[14])? as f32;
+        let obb = v1::OrientedBox {
+            t_world_object: Some(v1::Pose {
+                qw: v[3],
+                qx: v[4],
+                qy: v[5],
+                qz: v[6],
+                tx: v[0],
+                ty: v[1],
+                tz: v[2],
+            }),
+            size: Some(v1::Vec3 {
+                x: v[7],
+                y: v[8],
+                z: v[9],
+            }),
+            class_id: i32::try_from(r.i64(cols[13])?)
+                .map_err(|_| ImportError::parse(r.at(cols[13]), "sem_id does not fit in i32"))?,
+            class_name: r.str(cols[11]).to_string(),
+            instance_id: r.i64(cols[12])?,
+            probability: prob,
+            class_probs: Vec::new(),
+        };
+        if let Err(e) = obb.to_obb() {
+            diag.skip_row(r.here(), "invalid box", format!("{e}; box skipped"))?;
+            continue;
+        }
+        out.push(ObbRow { time_ns, obb });
+    }
+    let input = diag.input(path);
+    input.rows += rows;
+    input.used += out.len() as u64;
+    Ok(out)
+}
+
+/// Groups rows by `time_ns` (ascending), keeping the file order of boxes within a time.
+pub fn group_by_time(rows: Vec<ObbRow>) -> Vec<(i64, Vec<v1::OrientedBox>)> {
+    let mut map: BTreeMap<i64, Vec<v1::OrientedBox>> = BTreeMap::new();
+    for r in rows {
+        map.entry(r.time_ns).or_default().push(r.obb);
+    }
+    map.into_iter().collect()
+}
+
+/// What [`export_obbs`] wrote.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ExportSummary {
+    /// The CSV written.
+    pub path: PathBuf,
+    /// `Boxes` messages read.
+    pub messages: u64,
+    /// Rows (boxes) written.
+    pub rows: u64,
+}
+
+/// Writes every box of the `Boxes` messages on `topic` of `recording` to `out` in efm3d's CSV
+/// format, one row per box per message, `time_ns` = the message's header stamp.
+pub fn export_obbs(
+    recording: &Path,
+    topic: &str,
+    out: &Path,
+) -> Result<ExportSummary, ImportError> {
+    let reader = RecordingReader::open(recording)?;
+    let Some(ch) = reader.channels().iter().find(|c| c.topic == topic) else {
+        let topics: Vec<&str> = reader.channels().iter().map(|c| c.topic.as_str()).collect();
+        return Err(ImportError::Options {
+            detail: format!(
+                "{} has no topic `{topic}` (topics: {})",
+                recording.display(),
+                topics.join(", ")
+            ),
+        });
+    };
+    if ch.message_type != <v1::Boxes as egovox_proto::Named>::FULL_NAME {
+        return Err(ImportError::Options {
+            detail: format!(
+                "topic `{topic}` of {} carries `{}`, not egovox.v1.Boxes",
+                recording.display(),
+                ch.message_type
+            ),
+        });
+    }
+    let wanted = topic.to_string();
+    let filter = ReadFilter::new().topics(TopicFilter::predicate(move |t| t == wanted));
+    let mut all: Vec<(i64, v1::OrientedBox)> = Vec::new();
+    let mut messages = 0;
+    for m in reader.read(filter) {
+        let m = m?;
+        let boxes: v1::Boxes = m.decode().map_err(|e| ImportError::Options {
+            detail: format!(
+                "{}: message {} on `{topic}` does not decode as Boxes: {e}",
+                recording.display(),
+                m.sequence
+            ),
+        })?;
+        let t = boxes
+            .header
+            .as_ref()
+            .map_or(m.log_time_ns as i64, |h| h.stamp_ns);
+        messages += 1;
+        all.extend(boxes.boxes.into_iter().map(|b| (t, b)));
+    }
+    let file = File::create(out).map_err(|e| ImportError::io(out, e))?;
+    let rows = write_obb_rows(BufWriter::new(file), all.iter().map(|(t, b)| (*t, b)))
+        .map_err(|e| ImportError::io(out, e))?;
+    Ok(ExportSummary {
+        path: out.to_path_buf(),
+        messages,
+        rows,
+    })
+}

@@ -1,0 +1,295 @@
+//! Import of the real ADT test clip (`shared/data/aria/adt_test_sequence`).
+//!
+//! The VRS part needs `python3` with projectaria-tools; without it these tests fail with the
+//! pip command, unless `EGOVOX_SKIP_PYTHON=1`, which imports the boxes only.
+
+mod import_support;
+
+use egovox_proto::v1;
+use egovox_recording::import::{ImportError, ImportOptions, PythonConfig, import_adt};
+use egovox_recording::testgen::{ADT_RGB_240, ADT_SLAM_LEFT_640};
+use import_support::{adt_dir, by_topic, decode_all, python_with_projectaria};
+
+/// Objects of the clip with both a 3D box (3d_bounding_box.csv) and a pose (scene_objects.csv):
+/// 349 (pandas: `len(set(bb.object_uid) & set(so.object_uid))`; the 350th instance is the person).
+const OBJECTS_WITH_BOX_AND_POSE: usize = 349;
+/// Distinct timestamps of the dynamic objects in scene_objects.csv (one gt/obbs message each).
+const DYNAMIC_TIMESTAMPS: [i64; 6] = [
+    87551170910700,
+    87551204238700,
+    87551237566700,
+    87551270894700,
+    87551304222700,
+    87551337550700,
+];
+
+fn assert_close(a: f64, b: f64, tol: f64, what: &str) {
+    assert!((a - b).abs() <= tol, "{what}: {a} vs {b}");
+}
+
+/// Quaternions q and -q are the same rotation.
+fn assert_same_rotation(p: &v1::Pose, wxyz: [f64; 4], tol: f64, what: &str) {
+    let s = if p.qw * wxyz[0] + p.qx * wxyz[1] + p.qy * wxyz[2] + p.qz * wxyz[3] < 0.0 {
+        -1.0
+    } else {
+        1.0
+    };
+    for (a, b) in [p.qw, p.qx, p.qy, p.qz].iter().zip(wxyz) {
+        assert_close(*a * s, b, tol, what);
+    }
+}
+
+fn boxes_only() -> ImportOptions {
+    ImportOptions {
+        no_images: true,
+        ..ImportOptions::default()
+    }
+}
+
+#[test]
+fn adt_boxes_match_values_computed_with_numpy() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("adt-boxes.mcap");
+    let report = import_adt(&adt_dir(), &out, &boxes_only()).unwrap();
+    assert_eq!(report.count("gt/obbs"), 6, "{}", report.to_text());
+    assert_eq!(report.input("3d_bounding_box.csv").unwrap().used, 349);
+    let topics = by_topic(&out);
+    let boxes: Vec<v1::Boxes> = decode_all(&topics, "gt/obbs");
+    let stamps: Vec<i64> = boxes
+        .iter()
+        .map(|b| b.header.as_ref().unwrap().stamp_ns)
+        .collect();
+    assert_eq!(stamps, DYNAMIC_TIMESTAMPS);
+    for b in &boxes {
+        assert_eq!(b.boxes.len(), OBJECTS_WITH_BOX_AND_POSE);
+        assert_eq!(b.frame_id, "world");
+    }
+
+    // Expected values computed with numpy + scipy from the CSVs (run on this machine):
+    //   Rz = Rotation.from_euler('x', 90, degrees=True)            # R_zup_yup
+    //   c  = Rz.apply(R_wo.apply((min + max) / 2) + t_wo); size = max - min; q = Rz * R_wo
+    // with R_wo from scene_objects.csv (q_wo_w first) and min/max from 3d_bounding_box.csv.
+    // The ADT provider (AriaDigitalTwinDataProvider) gives the same T_scene_object and aabb.
+    let tv = boxes[0]
+        .boxes
+        .iter()
+        .find(|b| b.instance_id == 4541398132583473)
+        .expect("the TV unit (static)");
+    assert_eq!(tv.class_name, "tv stand");
+    assert_eq!(tv.class_id, -1);
+    let p = tv.t_world_object.unwrap();
+    let s = tv.size.unwrap();
+    assert_close(p.tx, -0.1743293489768859, 1e-9, "tv centre x");
+    assert_close(p.ty, 1.6072955295999907, 1e-9, "tv centre y");
+    assert_close(p.tz, 0.27312747933261006, 1e-9, "tv centre z");
+    assert_close(s.x, 1.4918780326843262, 1e-12, "tv size x");
+    assert_close(s.y, 0.5380357801932399, 1e-12, "tv size y");
+    assert_close(s.z, 0.380172252655029, 1e-12, "tv size z");
+    // scipy as_quat() (x, y, z, w) = (0.500814045964085, 0.4949836521534389, 0.49831004095695314,
+    // 0.5058295943768082).
+    assert_same_rotation(
+        &p,
+        [
+            0.5058295943768082,
+            0.500814045964085,
+            0.4949836521534389,
+            0.49831004095695314,
+        ],
+        1e-9,
+        "tv rotation",
+    );
+    // Its object y axis (ADT up) is world z after the z-up rotation.
+    let r = p.to_se3().unwrap().rotation * nalgebra::Vector3::y();
+    assert!(r.z > 0.9999, "{r}");
+
+    // A dynamic object (the bedroom door) at its second timestamp.
+    let door = boxes[1]
+        .boxes
+        .iter()
+        .find(|b| b.instance_id == 4709930779068635)
+        .expect("the bedroom door (dynamic)");
+    let p = door.t_world_object.unwrap();
+    assert_close(p.tx, 0.6475521408311327, 1e-9, "door centre x");
+    assert_close(p.ty, 0.41368797565244514, 1e-9, "door centre y");
+    assert_close(p.tz, 1.0535035223261766, 1e-9, "door centre z");
+    assert_close(
+        door.size.unwrap().y,
+        2.0143969058990483,
+        1e-12,
+        "door height",
+    );
+    assert_same_rotation(
+        &p,
+        [
+            0.6653817521671956,
+            0.6667478907877048,
+            -0.2350543402978696,
+            -0.23971614697427643,
+        ],
+        1e-9,
+        "door rotation",
+    );
+    // Mapped categories: ADT "dining chair" is the ASE chair (sem_id 3).
+    assert!(
+        boxes[0]
+            .boxes
+            .iter()
+            .any(|b| b.class_id == 3 && b.class_name == "chair")
+    );
+}
+
+#[test]
+fn adt_clip_imports_real_images_calibrations_and_poses() {
+    if !python_with_projectaria() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("adt.mcap");
+    let report = import_adt(&adt_dir(), &out, &ImportOptions::default()).unwrap();
+    let text = report.to_text();
+    for t in [
+        "sensor/rgb/frame",
+        "sensor/slam-left/frame",
+        "sensor/slam-right/frame",
+    ] {
+        assert_eq!(report.count(t), 3, "{t}: {text}");
+    }
+    assert_eq!(report.count("gt/obbs"), 6);
+    assert!(
+        !report.topics.keys().any(|t| t.starts_with("gt/depth")),
+        "the clip has no depth"
+    );
+    // RGB frame 0 is 0.097 ms before the first trajectory sample: clamped, with a warning.
+    assert_eq!(report.warning_count, 1, "{text}");
+    assert!(
+        report.warnings[0]
+            .message
+            .contains("outside the trajectory")
+    );
+
+    let topics = by_topic(&out);
+    let rgb: Vec<v1::CameraFrame> = decode_all(&topics, "sensor/rgb/frame");
+    let left: Vec<v1::CameraFrame> = decode_all(&topics, "sensor/slam-left/frame");
+    for (frames, w, h, colour) in [(&rgb, 1408, 1408, true), (&left, 640, 480, false)] {
+        for f in frames.iter() {
+            let img = f.image.as_ref().unwrap();
+            assert_eq!(img.encoding, v1::ImageEncoding::Jpeg as i32);
+            assert_eq!((img.width, img.height), (w, h));
+            let decoded = image::load_from_memory(&img.data).unwrap();
+            assert_eq!((decoded.width(), decoded.height()), (w, h));
+            assert_eq!(decoded.color().has_color(), colour);
+            let cal = f.calibration.as_ref().unwrap();
+            assert_eq!((cal.width, cal.height), (w, h));
+            assert_eq!(cal.model, v1::CameraModel::Fisheye624 as i32);
+            assert_eq!(f.gravity_world.unwrap().z, -9.81);
+        }
+    }
+    // The factory calibration is the one testgen's ADT constants were taken from.
+    let cal = left[0].calibration.as_ref().unwrap();
+    assert_eq!(cal.label, "camera-slam-left");
+    for (a, b) in cal.params.iter().zip(ADT_SLAM_LEFT_640.params) {
+        assert_close(*a, b, 1e-12, "slam-left params");
+    }
+    assert_eq!(cal.valid_radius, 330.0);
+    assert_eq!(cal.serial, "0072510f1b0c07010700000826070001");
+    let rgb_cal = rgb[0].calibration.as_ref().unwrap();
+    assert_eq!(rgb_cal.valid_radius, 707.5);
+    assert_eq!(rgb_cal.max_solid_angle, 1.0);
+
+    // Device pose at RGB frame 1 (capture 87551204152300 ns), computed with scipy: Slerp between
+    // aria_trajectory.csv rows 0 and 1 at s = 0.9974285885741718, translation lerp, then
+    // Rz = Rotation.from_euler('x', 90, degrees=True) applied to rotation and translation.
+    let f1 = &rgb[1];
+    assert_eq!(f1.header.as_ref().unwrap().stamp_ns, 87551204152300);
+    assert_eq!(f1.exposure_ns, 8_671_000);
+    let p = f1.t_world_device.unwrap();
+    assert_close(p.tx, 0.09478963592404545, 1e-12, "pose tx");
+    assert_close(p.ty, -2.409127722458274, 1e-12, "pose ty");
+    assert_close(p.tz, 1.55557549016665, 1e-12, "pose tz");
+    assert_same_rotation(
+        &p,
+        [
+            0.5150273333160846,
+            -0.21966507810894145,
+            0.7802292767352194,
+            0.2788124371722895,
+        ],
+        1e-12,
+        "pose rotation",
+    );
+    // Messages come in log-time order with the boxes before the frames of the same time.
+    let r = egovox_recording::RecordingReader::open(&out).unwrap();
+    let order: Vec<String> = r.messages().map(|m| m.unwrap().topic.to_string()).collect();
+    assert_eq!(order[0], "sensor/rgb/frame");
+    assert_eq!(order[1], "gt/obbs");
+}
+
+#[test]
+fn adt_resize_rescales_calibrations_like_efm3d() {
+    if !python_with_projectaria() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("adt-small.mcap");
+    let options = ImportOptions {
+        resize_rgb: Some(240),
+        resize_slam: Some((320, 240)),
+        ..ImportOptions::default()
+    };
+    import_adt(&adt_dir(), &out, &options).unwrap();
+    let topics = by_topic(&out);
+    let rgb: Vec<v1::CameraFrame> = decode_all(&topics, "sensor/rgb/frame");
+    let img = rgb[0].image.as_ref().unwrap();
+    assert_eq!((img.width, img.height), (240, 240));
+    let cal = rgb[0].calibration.as_ref().unwrap();
+    // testgen's ADT_RGB_240 is the same factory calibration rescaled by 240/1408.
+    for (a, b) in cal.params.iter().zip(ADT_RGB_240.params) {
+        assert_close(*a, b, 1e-9, "rgb 240 params");
+    }
+    let left: Vec<v1::CameraFrame> = decode_all(&topics, "sensor/slam-left/frame");
+    let c = left[0].calibration.as_ref().unwrap();
+    assert_eq!((c.width, c.height, c.valid_radius), (320, 240, 165.0));
+    let decoded = image::load_from_memory(&left[0].image.as_ref().unwrap().data).unwrap();
+    assert_eq!((decoded.width(), decoded.height()), (320, 240));
+}
+
+#[test]
+fn missing_python_names_the_pip_command() {
+    let dir = tempfile::tempdir().unwrap();
+    let options = ImportOptions {
+        python: PythonConfig {
+            python: Some(dir.path().join("no-such-python3")),
+            tools_dir: None,
+        },
+        ..ImportOptions::default()
+    };
+    let err = import_adt(&adt_dir(), &dir.path().join("x.mcap"), &options).unwrap_err();
+    assert!(matches!(err, ImportError::PythonMissing { .. }), "{err}");
+    assert!(
+        err.to_string().contains("pip install projectaria-tools"),
+        "{err}"
+    );
+
+    // An interpreter without the module: the exporter exits 3 and says so.
+    let fake = dir.path().join("fake-python.sh");
+    std::fs::write(
+        &fake,
+        "#!/bin/sh\necho 'vrs_export: cannot import projectaria-tools (No module named projectaria_tools)' >&2\nexit 3\n",
+    )
+    .unwrap();
+    std::fs::set_permissions(&fake, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
+    let options = ImportOptions {
+        python: PythonConfig {
+            python: Some(fake),
+            tools_dir: None,
+        },
+        ..ImportOptions::default()
+    };
+    let err = import_adt(&adt_dir(), &dir.path().join("y.mcap"), &options).unwrap_err();
+    let msg = err.to_string();
+    assert!(matches!(err, ImportError::PythonMissing { .. }), "{msg}");
+    assert!(
+        msg.contains("No module named projectaria_tools") && msg.contains("pip install"),
+        "{msg}"
+    );
+}
