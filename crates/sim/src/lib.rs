@@ -30,7 +30,7 @@ pub mod trajectory;
 pub use cameras::{Stream, calibration};
 pub use error::SimError;
 pub use scene::{Scene, generate_scene};
-pub use simulate::{HELD_OUT_FIRST_SEED, SimConfig, SimOutput, Split, simulate};
+pub use simulate::{FIRST_SPLIT_SEED, HELD_OUT_FIRST_SEED, SimConfig, SimOutput, Split, simulate};
 pub use taxonomy::{ASE_CLASS_NAMES, ObjectClass};
 pub use topdown::render_top_down;
 pub use trajectory::{MotionPhase, Trajectory, generate_trajectory};

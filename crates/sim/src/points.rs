@@ -2,12 +2,15 @@
 //! images, tracked over frames and both cameras, triangulated with an honest uncertainty.
 //!
 //! A feature is keyed by where it sits on the scene's surfaces (box, face and a 3 cm cell in
-//! face coordinates), so the same surface texture seen again maps to the same point uid. A
-//! point is kept once it has two or more observations with some parallax. Its inverse-distance
-//! std is sigma_px / f / (B * sqrt(n - 1)) with B the largest baseline across the host ray
-//! (capped at the distance) and n the observations; dist_std = inv_dist_std * d^2. The stored
-//! position is the true surface point plus noise drawn with exactly these stds (along the host
-//! ray: dist_std; across: sigma_px / f * d / sqrt(n)), so the stds are honest by construction.
+//! face coordinates). A feature re-detected near a landmark of its own or a neighbouring cell
+//! extends that landmark's track; otherwise it starts a new landmark. Each observation is the
+//! landmark's projection plus [`SIGMA_PX`] noise. The inverse distance from the host camera
+//! follows from a line fit of bearing against the cameras' offsets w_i across the host ray, so
+//! inv_dist_std = sigma_px / f / B with B = sqrt(sum |w_i - mean w|^2) (capped at the
+//! distance): it shrinks as the track grows in length and in observations. dist_std =
+//! inv_dist_std * d^2. The stored position is the true surface point plus noise drawn with
+//! exactly these stds (along the host ray: dist_std; across: sigma_px / f * d / sqrt(n)), so
+//! the stds are honest by construction.
 
 use std::collections::HashMap;
 
@@ -151,7 +154,9 @@ impl Landmark {
         if n < 2.0 {
             return 0.0;
         }
-        (self.sum_w2 - self.sum_w.norm_squared() / n).max(0.0).sqrt()
+        (self.sum_w2 - self.sum_w.norm_squared() / n)
+            .max(0.0)
+            .sqrt()
     }
 
     /// Whether the landmark already has an observation of this frame and camera.

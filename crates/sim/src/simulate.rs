@@ -24,11 +24,13 @@ use crate::trajectory::{FIRST_FRAME_NS, FRAME_PERIOD_NS, Trajectory, generate_tr
 
 /// First seed reserved for held-out evaluation.
 pub const HELD_OUT_FIRST_SEED: u64 = 1_000_000;
+/// Seeds 0..=999 are for demos and documentation: in neither split (train starts here).
+pub const FIRST_SPLIT_SEED: u64 = 1_000;
 
 /// A data split with its own seed range.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Split {
-    /// Seeds 0..=499_999.
+    /// Seeds 1_000..=499_999 (0..=999 are kept for demos and documentation).
     Train,
     /// Seeds 500_000..=999_999.
     Val,
@@ -46,7 +48,7 @@ impl Split {
     /// Inclusive seed range of the split.
     pub fn seed_range(self) -> (u64, u64) {
         match self {
-            Split::Train => (0, 499_999),
+            Split::Train => (FIRST_SPLIT_SEED, 499_999),
             Split::Val => (500_000, HELD_OUT_FIRST_SEED - 1),
         }
     }

@@ -81,13 +81,20 @@ fn walking_speed_head_height_and_clearance() {
 
 #[test]
 fn splits_have_disjoint_seed_ranges_and_held_out_seeds_are_refused() {
-    assert_eq!(Split::Train.seeds(0, 3).unwrap(), 0..3);
+    assert_eq!(Split::Train.seeds(0, 3).unwrap(), 1_000..1_003);
     assert_eq!(Split::Val.seeds(2, 2).unwrap(), 500_002..500_004);
     let (tlo, thi) = Split::Train.seed_range();
     let (vlo, vhi) = Split::Val.seed_range();
-    assert!(thi < vlo && vhi < HELD_OUT_FIRST_SEED && tlo == 0);
+    // 0..=999 are demo / documentation seeds, in neither split.
+    assert!(tlo == 1_000 && thi == 499_999 && vlo == 500_000);
+    assert!(thi < vlo && vhi < HELD_OUT_FIRST_SEED);
+    assert!(Split::Train.seeds(498_999, 1).is_ok());
     assert!(matches!(
-        Split::Train.seeds(499_999, 2),
+        Split::Train.seeds(499_000, 1),
+        Err(SimError::SplitRange { .. })
+    ));
+    assert!(matches!(
+        Split::Train.seeds(498_999, 2),
         Err(SimError::SplitRange { .. })
     ));
     assert!(matches!(

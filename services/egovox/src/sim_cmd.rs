@@ -1,7 +1,8 @@
 //! `egovox sim`: writes synthetic ASE-layout scene folders with egovox-sim.
 //!
 //! * `egovox sim --split train|val --count N --out DIR [--start K]` writes `DIR/scene_{seed}`
-//!   for the split's seeds `lo+K .. lo+K+N` (train 0..=499999, val 500000..=999999).
+//!   for the split's seeds `lo+K .. lo+K+N` (train 1000..=499999, val 500000..=999999;
+//!   seeds 0..=999 are kept for demos and documentation).
 //! * `egovox sim --seed N --seconds S --out DIR` writes one scene into `DIR` itself.
 //!
 //! Seeds >= 1,000,000 are reserved for held-out evaluation: never produced by `--split`, and
@@ -15,7 +16,7 @@ use egovox_sim::{HELD_OUT_FIRST_SEED, SimConfig, Split};
 /// Which split `--split` names.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum SplitArg {
-    /// Training scenes, seeds 0..=499999.
+    /// Training scenes, seeds 1000..=499999 (0..=999 are for demos and documentation).
     Train,
     /// Validation scenes, seeds 500000..=999999.
     Val,
