@@ -17,12 +17,13 @@ pub const FIXTURE_SEED: u64 = 8;
 /// Length of the fixture sequence (s).
 pub const FIXTURE_SECONDS: f64 = 1.5;
 
-/// The fixture: simulated once per test binary into the target's temp folder.
+/// The fixture: simulated once per test process into its own folder of the target's temp dir
+/// (nextest runs every test in its own process, so a shared folder would be written concurrently).
 pub fn fixture() -> &'static (PathBuf, SimOutput) {
     static FIXTURE: OnceLock<(PathBuf, SimOutput)> = OnceLock::new();
     FIXTURE.get_or_init(|| {
-        let dir =
-            Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("sim_fixture_{FIXTURE_SEED}"));
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR"))
+            .join(format!("sim_fixture_{FIXTURE_SEED}_{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         let mut cfg = SimConfig::new(FIXTURE_SEED, FIXTURE_SECONDS);
         cfg.threads = 2;
