@@ -1,37 +1,7 @@
 //! The ASE object taxonomy (29 classes, REFERENCE.md section 3) and the classes the simulator builds.
 
 /// ASE class names indexed by sem_id.
-pub const ASE_CLASS_NAMES: [&str; 29] = [
-    "table",
-    "sofa",
-    "shelf",
-    "chair",
-    "bed",
-    "floor_mat",
-    "exercise_weight",
-    "cutlery",
-    "container",
-    "clock",
-    "cart",
-    "vase",
-    "tent",
-    "flower_pot",
-    "pillow",
-    "mount",
-    "lamp",
-    "ladder",
-    "fan",
-    "cabinet",
-    "jar",
-    "picture_frame",
-    "mirror",
-    "electronic_device",
-    "dresser",
-    "clothes_rack",
-    "battery_charger",
-    "air_conditioner",
-    "window",
-];
+pub use egovox_proto::taxonomy::ASE_CLASSES as ASE_CLASS_NAMES;
 
 /// The sem_id of an ASE class name, if it is one.
 pub fn ase_sem_id(name: &str) -> Option<u8> {

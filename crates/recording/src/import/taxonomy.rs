@@ -2,37 +2,7 @@
 //! other category names (ADT `instances.json` categories, AEO names) onto it.
 
 /// ASE class names, indexed by `sem_id`.
-pub const ASE_CLASSES: [&str; 29] = [
-    "table",
-    "sofa",
-    "shelf",
-    "chair",
-    "bed",
-    "floor_mat",
-    "exercise_weight",
-    "cutlery",
-    "container",
-    "clock",
-    "cart",
-    "vase",
-    "tent",
-    "flower_pot",
-    "pillow",
-    "mount",
-    "lamp",
-    "ladder",
-    "fan",
-    "cabinet",
-    "jar",
-    "picture_frame",
-    "mirror",
-    "electronic_device",
-    "dresser",
-    "clothes_rack",
-    "battery_charger",
-    "air_conditioner",
-    "window",
-];
+pub use egovox_proto::taxonomy::ASE_CLASSES;
 
 /// Categories of other data sets (lower case) and the ASE class each is imported as.
 ///
