@@ -9,6 +9,7 @@
 
 #![warn(missing_docs)]
 
+pub mod aria;
 pub mod camera;
 pub mod error;
 pub mod gravity;

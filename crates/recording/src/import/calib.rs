@@ -57,47 +57,7 @@ pub fn model_of_name(name: &str) -> Option<CameraModelKind> {
 
 /// ASE RGB camera (REFERENCE.md section 2) at its native 704x704.
 pub fn ase_rgb_calibration() -> CameraCalibration {
-    let params = vec![
-        297.6375381033778,
-        357.6599197217746,
-        349.1922497127481,
-        0.3650890375644368,
-        -0.1738082418112771,
-        -0.7534945484033189,
-        2.434788882752295,
-        -2.57786220300886,
-        0.8788483538598834,
-        0.0008005198595407136,
-        -0.000294237814554143,
-        0.0,
-        0.0,
-        0.0,
-        0.0,
-    ];
-    let t = se3_from_wxyz_t(
-        0.9441858687689326,
-        0.32640934382849085,
-        0.029274992008313648,
-        0.033_361_059_956_531_55,
-        [
-            -0.007530096566173914,
-            -0.010_908_549_841_580_26,
-            -0.003598063315542823,
-        ],
-    )
-    .expect("the ASE extrinsics are a unit quaternion");
-    CameraCalibration::new(
-        "camera-rgb",
-        CameraModelKind::Fisheye624,
-        params,
-        704,
-        704,
-        353.75,
-        1.0,
-        t,
-        "",
-    )
-    .expect("the ASE calibration is valid")
+    egovox_geom::aria::ase_rgb_704()
 }
 
 /// Rescales a calibration to an image of `width` x `height` (CameraCalibration::rescale
