@@ -1,0 +1,1 @@
+//! Egocentric Voxel Lifting (EVL) in candle.

@@ -1,0 +1,1 @@
+//! Scene state: tracked boxes and fused surfaces.
