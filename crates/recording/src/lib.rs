@@ -11,6 +11,7 @@
 #![warn(missing_docs)]
 
 mod codec;
+pub mod depth;
 mod error;
 pub mod import;
 mod inspect;

@@ -47,7 +47,7 @@ fn boxes_only() -> ImportOptions {
 }
 
 #[test]
-fn adt_boxes_match_values_computed_with_numpy() {
+fn adt_boxes_match_projectaria_tools() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("adt-boxes.mcap");
     let report = import_adt(&adt_dir(), &out, &boxes_only()).unwrap();
@@ -65,11 +65,9 @@ fn adt_boxes_match_values_computed_with_numpy() {
         assert_eq!(b.frame_id, "world");
     }
 
-    // Expected values computed with numpy + scipy from the CSVs (run on this machine):
-    //   Rz = Rotation.from_euler('x', 90, degrees=True)            # R_zup_yup
-    //   c  = Rz.apply(R_wo.apply((min + max) / 2) + t_wo); size = max - min; q = Rz * R_wo
-    // with R_wo from scene_objects.csv (q_wo_w first) and min/max from 3d_bounding_box.csv.
-    // The ADT provider (AriaDigitalTwinDataProvider) gives the same T_scene_object and aabb.
+    // Expected values from projectaria-tools (tests/python/aria_reference_values.py):
+    // AriaDigitalTwinDataProvider's T_scene_object and aabb at the box time, the aabb centre
+    // mapped to the scene, then +90 degrees about x into the z-up world.
     let tv = boxes[0]
         .boxes
         .iter()
@@ -79,23 +77,21 @@ fn adt_boxes_match_values_computed_with_numpy() {
     assert_eq!(tv.class_id, -1);
     let p = tv.t_world_object.unwrap();
     let s = tv.size.unwrap();
-    assert_close(p.tx, -0.1743293489768859, 1e-9, "tv centre x");
-    assert_close(p.ty, 1.6072955295999907, 1e-9, "tv centre y");
-    assert_close(p.tz, 0.27312747933261006, 1e-9, "tv centre z");
+    assert_close(p.tx, -0.17432934897688593, 1e-12, "tv centre x");
+    assert_close(p.ty, 1.6072955295999907, 1e-12, "tv centre y");
+    assert_close(p.tz, 0.2731274793326103, 1e-12, "tv centre z");
     assert_close(s.x, 1.4918780326843262, 1e-12, "tv size x");
     assert_close(s.y, 0.5380357801932399, 1e-12, "tv size y");
     assert_close(s.z, 0.380172252655029, 1e-12, "tv size z");
-    // scipy as_quat() (x, y, z, w) = (0.500814045964085, 0.4949836521534389, 0.49831004095695314,
-    // 0.5058295943768082).
     assert_same_rotation(
         &p,
         [
-            0.5058295943768082,
-            0.500814045964085,
-            0.4949836521534389,
-            0.49831004095695314,
+            0.5058295943768083,
+            0.5008140459640851,
+            0.494983652153439,
+            0.4983100409569532,
         ],
-        1e-9,
+        1e-12,
         "tv rotation",
     );
     // Its object y axis (ADT up) is world z after the z-up rotation.
@@ -109,9 +105,9 @@ fn adt_boxes_match_values_computed_with_numpy() {
         .find(|b| b.instance_id == 4709930779068635)
         .expect("the bedroom door (dynamic)");
     let p = door.t_world_object.unwrap();
-    assert_close(p.tx, 0.6475521408311327, 1e-9, "door centre x");
-    assert_close(p.ty, 0.41368797565244514, 1e-9, "door centre y");
-    assert_close(p.tz, 1.0535035223261766, 1e-9, "door centre z");
+    assert_close(p.tx, 0.6475521408311328, 1e-12, "door centre x");
+    assert_close(p.ty, 0.4136879756524451, 1e-12, "door centre y");
+    assert_close(p.tz, 1.0535035223261766, 1e-12, "door centre z");
     assert_close(
         door.size.unwrap().y,
         2.0143969058990483,
@@ -126,7 +122,7 @@ fn adt_boxes_match_values_computed_with_numpy() {
             -0.2350543402978696,
             -0.23971614697427643,
         ],
-        1e-9,
+        1e-12,
         "door rotation",
     );
     // Mapped categories: ADT "dining chair" is the ASE chair (sem_id 3).
@@ -196,23 +192,25 @@ fn adt_clip_imports_real_images_calibrations_and_poses() {
     assert_eq!(rgb_cal.valid_radius, 707.5);
     assert_eq!(rgb_cal.max_solid_angle, 1.0);
 
-    // Device pose at RGB frame 1 (capture 87551204152300 ns), computed with scipy: Slerp between
-    // aria_trajectory.csv rows 0 and 1 at s = 0.9974285885741718, translation lerp, then
-    // Rz = Rotation.from_euler('x', 90, degrees=True) applied to rotation and translation.
+    // Device pose at RGB frame 1 (capture 87551204152300 ns) from projectaria-tools
+    // (tests/python/aria_reference_values.py): the provider's poses at aria_trajectory.csv rows
+    // 0 and 1, sophus.interpolate at s = 0.9974285885741718, then the z-up rotation. sophus
+    // interpolates on SE(3) (a screw motion); egovox slerps the rotation and lerps the
+    // translation, which agree to 1e-8 m over this 33 ms step.
     let f1 = &rgb[1];
     assert_eq!(f1.header.as_ref().unwrap().stamp_ns, 87551204152300);
     assert_eq!(f1.exposure_ns, 8_671_000);
     let p = f1.t_world_device.unwrap();
-    assert_close(p.tx, 0.09478963592404545, 1e-12, "pose tx");
-    assert_close(p.ty, -2.409127722458274, 1e-12, "pose ty");
-    assert_close(p.tz, 1.55557549016665, 1e-12, "pose tz");
+    assert_close(p.tx, 0.09478964419522629, 2e-8, "pose tx");
+    assert_close(p.ty, -2.409127736294912, 2e-8, "pose ty");
+    assert_close(p.tz, 1.5555755013048063, 2e-8, "pose tz");
     assert_same_rotation(
         &p,
         [
-            0.5150273333160846,
-            -0.21966507810894145,
-            0.7802292767352194,
-            0.2788124371722895,
+            -0.5150273333160846,
+            0.21966507810894156,
+            -0.7802292767352195,
+            -0.2788124371722894,
         ],
         1e-12,
         "pose rotation",

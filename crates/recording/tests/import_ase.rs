@@ -209,6 +209,59 @@ fn ase_resize_reencodes_and_rescales() {
     assert!((c.params[0] - 297.6375381033778 * s).abs() < 1e-12);
 }
 
+#[test]
+fn ase_depth_thinning_png_depth_and_jpeg_reencoding() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path().join("scene2");
+    let (jpgs, depths) = write_ase(&src);
+    let out = dir.path().join("ase-thin.mcap");
+    let options = ImportOptions {
+        depth_every: 2,
+        depth_encoding: v1::DepthEncoding::PngU16Mm,
+        reencode_jpeg: true,
+        jpeg_quality: 50,
+        ..ImportOptions::default()
+    };
+    let report = import_ase(&src, &out, &options).unwrap();
+    let text = report.to_text();
+    assert_eq!(
+        report.count("gt/depth/rgb"),
+        2,
+        "frames 0 and 2 of 3: {text}"
+    );
+    let depth_input = report.input("depth").unwrap();
+    assert_eq!(depth_input.skipped_total(), 1, "{text}");
+    let topics = by_topic(&out);
+    let depth: Vec<v1::DepthFrame> = decode_all(&topics, "gt/depth/rgb");
+    for (d, want) in depth.iter().zip([&depths[0], &depths[2]]) {
+        assert_eq!(d.encoding, v1::DepthEncoding::PngU16Mm as i32);
+        let mm = egovox_recording::depth::decode_depth_mm(d).unwrap();
+        let want: Vec<u16> = want
+            .chunks_exact(2)
+            .map(|b| u16::from_le_bytes([b[0], b[1]]))
+            .collect();
+        assert_eq!(mm, want, "PNG depth is lossless");
+    }
+    let frames: Vec<v1::CameraFrame> = decode_all(&topics, "sensor/rgb/frame");
+    let img = frames[0].image.as_ref().unwrap();
+    assert_ne!(img.data, jpgs[0], "re-encoded at quality 50");
+    assert_eq!((img.width, img.height), (SIZE, SIZE));
+
+    // Depth of one stream only; a stream name that does not exist is refused.
+    let options = ImportOptions {
+        depth_streams: Some(vec!["slam-left".into()]),
+        ..ImportOptions::default()
+    };
+    let report = import_ase(&src, &dir.path().join("no-depth.mcap"), &options).unwrap();
+    assert_eq!(report.count("gt/depth/rgb"), 0);
+    let options = ImportOptions {
+        depth_streams: Some(vec!["depth-cam".into()]),
+        ..ImportOptions::default()
+    };
+    let err = import_ase(&src, &dir.path().join("bad.mcap"), &options).unwrap_err();
+    assert!(err.to_string().contains("depth-cam"), "{err}");
+}
+
 /// The simulator's extras: calibration.json, a SLAM stream with depth, observations, the GT
 /// OBB CSV and a mesh.
 #[test]

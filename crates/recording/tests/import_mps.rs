@@ -73,6 +73,22 @@ fn mps_sample_points_trajectory_and_calibrations() {
     // At a trajectory sample time the pose is that row: row 0 t = (0.000292, -0.006405, 0.000467).
     let t = rgb[0].t_world_device.unwrap();
     assert_eq!((t.tx, t.ty, t.tz), (0.000292, -0.006405, 0.000467));
+    // projectaria-tools (tests/python/aria_reference_values.py): mps.read_closed_loop_trajectory
+    // at the 8th calibration inside the trajectory, 149902610000 ns, a trajectory row.
+    let f = &rgb[7];
+    assert_eq!(f.header.as_ref().unwrap().stamp_ns, 149_902_610_000);
+    let p = f.t_world_device.unwrap();
+    for (a, b) in [(p.tx, -0.340332), (p.ty, -0.294172), (p.tz, 0.00537)] {
+        assert!((a - b).abs() < 1e-12, "translation {a} vs {b}");
+    }
+    let q = [
+        0.5354283349548982,
+        0.44345929596264516,
+        0.5679179359521614,
+        -0.4406013719628859,
+    ];
+    let dot = p.qw * q[0] + p.qx * q[1] + p.qy * q[2] + p.qz * q[3];
+    assert!((dot.abs() - 1.0).abs() < 1e-12, "rotation differs: {p:?}");
 }
 
 #[test]

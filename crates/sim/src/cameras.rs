@@ -41,6 +41,15 @@ impl Stream {
         }
     }
 
+    /// Linear binning from the native sensor to the simulated image (RGB 1408 -> 240, SLAM
+    /// 640 -> 320): averaging `b x b` native pixels divides their independent noise by `b`.
+    pub fn native_binning(self) -> f32 {
+        match self {
+            Stream::Rgb => 1408.0 / 240.0,
+            Stream::SlamLeft | Stream::SlamRight => 2.0,
+        }
+    }
+
     /// Index 0..3 in [`Stream::ALL`].
     pub fn index(self) -> usize {
         match self {

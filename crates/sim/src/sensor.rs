@@ -8,9 +8,9 @@ use crate::cameras::{RayTable, Stream};
 use crate::noise::{hash_words, mix64, normal_from_hash};
 use crate::render::RenderedView;
 
-/// Read noise standard deviation (linear units, full scale 1).
+/// Read noise standard deviation of one native sensor pixel (linear units, full scale 1).
 pub const READ_NOISE: f32 = 0.006;
-/// Shot noise: variance per unit of linear signal.
+/// Shot noise of one native sensor pixel: variance per unit of linear signal.
 pub const SHOT_NOISE: f32 = 0.0009;
 /// Display gamma (2: the encoding is a square root, cheap on the per-pixel path).
 pub const GAMMA: f32 = 2.0;
@@ -55,7 +55,8 @@ pub struct SensorImage {
     pub clean_grey: Vec<f32>,
 }
 
-/// Applies exposure, vignetting, noise and gamma.
+/// Applies exposure, vignetting, noise and gamma. The simulated pixel stands for a binned block of
+/// native pixels ([`Stream::native_binning`]), so its noise is the native noise over the binning.
 pub fn expose(
     view: &RenderedView,
     table: &RayTable,
@@ -69,6 +70,7 @@ pub fn expose(
     let mut bytes = vec![0u8; n * channels];
     let mut clean_grey = vec![0f32; n];
     let base = hash_words(&[seed, frame as u64, stream.index() as u64, 0x5e75]);
+    let inv_binning = 1.0 / stream.native_binning();
     for k in 0..n {
         if table.rays[k].is_none() {
             continue;
@@ -85,7 +87,7 @@ pub fn expose(
         let h = mix64(base ^ (k as u64).wrapping_mul(0x9e37_79b9));
         for c in 0..channels {
             let x = lin[c].clamp(0.0, 1.0);
-            let sigma = (READ_NOISE * READ_NOISE + SHOT_NOISE * x).sqrt();
+            let sigma = (READ_NOISE * READ_NOISE + SHOT_NOISE * x).sqrt() * inv_binning;
             let z = normal_from_hash(mix64(h.wrapping_add(c as u64)));
             let y = (x + sigma * z).clamp(0.0, 1.0).sqrt();
             bytes[k * channels + c] = (y * 255.0 + 0.5) as u8;

@@ -243,7 +243,7 @@ impl RecordArgs {
 /// Flags of `run` and `demo`.
 #[derive(Args, Debug, Clone)]
 pub struct PipelineArgs {
-    /// Recording to replay (default: the shipped recordings/demo.mcap).
+    /// Recording to replay (default: the shipped recordings/sim-demo.mcap).
     #[arg(long)]
     pub recording: Option<PathBuf>,
     /// Output folder (the recorded run goes to DIR/recording.mcap).

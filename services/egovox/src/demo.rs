@@ -13,14 +13,14 @@ use egovox_replayer::{ReplayHandle, ReplayerConfig};
 
 use crate::cli::PipelineArgs;
 
-/// The shipped default recording: `recordings/demo.mcap` from the working directory, else from
-/// the source tree the binary was built from.
+/// The shipped default recording: `recordings/sim-demo.mcap` (a 60 s simulated scene) from the
+/// working directory, else from the source tree the binary was built from.
 fn default_recording() -> PathBuf {
-    let here = PathBuf::from("recordings/demo.mcap");
+    let here = PathBuf::from("recordings/sim-demo.mcap");
     if here.exists() {
         return here;
     }
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../recordings/demo.mcap")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../recordings/sim-demo.mcap")
 }
 
 pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> {

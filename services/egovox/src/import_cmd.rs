@@ -5,6 +5,7 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
+use egovox_proto::v1;
 use egovox_recording::import::{self, ImportKind, ImportOptions, PythonConfig};
 
 /// Source layouts of `egovox import`.
@@ -57,6 +58,21 @@ pub struct ImportArgs {
     /// JPEG quality of re-encoded images (1-100).
     #[arg(long, default_value_t = 90)]
     pub jpeg_quality: u8,
+    /// Re-encode every frame (PNG or JPEG) as JPEG at --jpeg-quality (default: keep the bytes).
+    #[arg(long)]
+    pub reencode_jpeg: bool,
+    /// Keep the GT depth of every Nth frame of each stream.
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    pub depth_every: u32,
+    /// Streams whose GT depth is imported, comma-separated (default: all).
+    #[arg(long, value_delimiter = ',', value_name = "STREAMS")]
+    pub depth_streams: Option<Vec<String>>,
+    /// zstd level of the output's chunks (1-22; 19 for files that ship, 3 is fast).
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(i32).range(1..=22))]
+    pub zstd_level: i32,
+    /// Store GT depth as 16-bit PNG (lossless, about 2.5x smaller) instead of raw u16.
+    #[arg(long)]
+    pub depth_png: bool,
     /// Recording id (default: KIND-<source folder name>).
     #[arg(long)]
     pub recording_id: Option<String>,
@@ -116,6 +132,14 @@ pub fn run(args: ImportArgs) -> anyhow::Result<()> {
         resize_rgb: args.resize_rgb,
         resize_slam: args.resize_slam,
         jpeg_quality: args.jpeg_quality,
+        reencode_jpeg: args.reencode_jpeg,
+        depth_every: args.depth_every,
+        depth_streams: args.depth_streams.clone(),
+        depth_encoding: if args.depth_png {
+            v1::DepthEncoding::PngU16Mm
+        } else {
+            v1::DepthEncoding::U16Mm
+        },
         strict: args.strict,
         max_points_per_frame: args.max_points_per_frame,
         pose_tolerance_ns: ms_to_ns(args.pose_tolerance_ms, "pose-tolerance-ms")?,
@@ -125,7 +149,10 @@ pub fn run(args: ImportArgs) -> anyhow::Result<()> {
             python: args.python.clone(),
             tools_dir: args.tools_dir.clone(),
         },
-        ..ImportOptions::default()
+        writer: egovox_recording::WriterOptions {
+            compression_level: args.zstd_level,
+            ..Default::default()
+        },
     };
     let kind: ImportKind = args.kind.into();
     let report = import::import(kind, &args.src, &args.out, &options).with_context(|| {

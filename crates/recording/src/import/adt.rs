@@ -128,6 +128,8 @@ pub fn import_adt(
         for u in &device.unsupported_cameras {
             diag.note(format!("{u}: camera model not supported, not imported"));
         }
+        // Depth frames seen per stream, for --depth-every.
+        let mut depth_seen: BTreeMap<&str, u64> = BTreeMap::new();
         while let Some(frame) = v.next_frame()? {
             let stream = stream_of_label(&frame.label).unwrap_or("");
             let base = if frame.source == VrsSource::Depth {
@@ -166,7 +168,14 @@ pub fn import_adt(
                 continue;
             };
             if frame.source == VrsSource::Depth {
-                write_depth(&mut sink, &src_path, stream, &frame, &cal, &pose)?;
+                let n = depth_seen.entry(stream).or_insert(0u64);
+                let keep = options.keeps_depth(stream, *n);
+                *n += 1;
+                if !keep {
+                    diag.skipped(&src_path, "left out by --depth-every/--depth-streams", 1);
+                    continue;
+                }
+                write_depth(&mut sink, &src_path, stream, &frame, &cal, &pose, options)?;
             } else {
                 write_vrs_frame(
                     &mut sink, &vrs_path, stream, &frame, &cal, &pose, &gravity, options,
@@ -189,6 +198,7 @@ fn write_depth(
     frame: &VrsFrame,
     cal: &egovox_geom::CameraCalibration,
     pose: &Se3,
+    options: &ImportOptions,
 ) -> Result<(), ImportError> {
     if frame.pixel != PixelType::U16 || frame.channels != 1 {
         return Err(ImportError::Image {
@@ -203,15 +213,34 @@ fn write_depth(
         path: path.to_path_buf(),
         detail,
     })?;
+    let data = match options.depth_encoding {
+        v1::DepthEncoding::U16Mm => frame.data.clone(),
+        enc => {
+            let mm: Vec<u16> = frame
+                .data
+                .chunks_exact(2)
+                .map(|b| u16::from_le_bytes([b[0], b[1]]))
+                .collect();
+            crate::depth::encode_depth_mm(&mm, frame.width, frame.height, enc).map_err(|e| {
+                ImportError::Image {
+                    path: path.to_path_buf(),
+                    detail: format!(
+                        "depth stream {} frame {}: {e}",
+                        frame.stream_id, frame.index
+                    ),
+                }
+            })?
+        }
+    };
     let topic = topics::gt_depth_topic(stream);
     let msg = v1::DepthFrame {
         header: sink.header(&topic, frame.t_ns),
         stream: stream.to_string(),
         kind: v1::DepthKind::ZDepth as i32,
-        encoding: v1::DepthEncoding::U16Mm as i32,
+        encoding: options.depth_encoding as i32,
         width: frame.width,
         height: frame.height,
-        data: frame.data.clone(),
+        data,
         calibration: Some((&cal).into()),
         t_world_device: Some(pose.into()),
     };

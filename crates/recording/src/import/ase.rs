@@ -137,13 +137,20 @@ pub fn import_ase(
     for (stream, dir, depth) in &streams {
         let frames = list_indexed(dir, &mut diag, &["jpg", "jpeg", "png"])?;
         plan_files(
-            &frames, dir, stream, false, &by_row, &traj, &mut plan, &mut diag,
+            &frames, dir, stream, None, &by_row, &traj, &mut plan, &mut diag,
         )?;
         used_dirs.push(dir.clone());
         if let Some(d) = depth {
             let files = list_indexed(d, &mut diag, &["png"])?;
             plan_files(
-                &files, d, stream, true, &by_row, &traj, &mut plan, &mut diag,
+                &files,
+                d,
+                stream,
+                Some(options),
+                &by_row,
+                &traj,
+                &mut plan,
+                &mut diag,
             )?;
             used_dirs.push(d.clone());
         }
@@ -240,28 +247,26 @@ pub fn import_ase(
                 };
                 let (encoding, w, h) = images::sniff(&bytes).map_err(img_err)?;
                 let target = options.target_size(stream);
-                let (image, cal) = match target {
-                    Some(tgt) if tgt != (w, h) => {
-                        let (px, w, h, c) = images::decode_u8(&bytes).map_err(img_err)?;
-                        super::encode_frame(
-                            &px,
-                            (w, h, c),
-                            &cals[stream],
-                            Some(tgt),
-                            options.jpeg_quality,
-                            &path,
-                        )?
-                    }
-                    _ => {
-                        let cal = calib::rescale_to(&cals[stream], w, h).map_err(img_err)?;
-                        let image = v1::Image {
-                            encoding: encoding as i32,
-                            width: w,
-                            height: h,
-                            data: bytes,
-                        };
-                        (image, cal)
-                    }
+                let resize = target.is_some_and(|tgt| tgt != (w, h));
+                let (image, cal) = if resize || options.reencode_jpeg {
+                    let (px, w, h, c) = images::decode_u8(&bytes).map_err(img_err)?;
+                    super::encode_frame(
+                        &px,
+                        (w, h, c),
+                        &cals[stream],
+                        target,
+                        options.jpeg_quality,
+                        &path,
+                    )?
+                } else {
+                    let cal = calib::rescale_to(&cals[stream], w, h).map_err(img_err)?;
+                    let image = v1::Image {
+                        encoding: encoding as i32,
+                        width: w,
+                        height: h,
+                        data: bytes,
+                    };
+                    (image, cal)
                 };
                 let topic = topics::camera_frame_topic(stream);
                 let header = sink.header(&topic, t);
@@ -288,14 +293,16 @@ pub fn import_ase(
                     path: path.clone(),
                     detail,
                 };
-                let (data, w, h) = images::decode_depth_png(&bytes).map_err(img_err)?;
+                let (mm, w, h) = images::decode_depth_png(&bytes).map_err(img_err)?;
+                let data = crate::depth::encode_depth_mm(&mm, w, h, options.depth_encoding)
+                    .map_err(|e| img_err(e.to_string()))?;
                 let cal = calib::rescale_to(&cals[stream], w, h).map_err(img_err)?;
                 let topic = topics::gt_depth_topic(stream);
                 let msg = v1::DepthFrame {
                     header: sink.header(&topic, t),
                     stream: stream.to_string(),
                     kind: v1::DepthKind::RayDistance as i32,
-                    encoding: v1::DepthEncoding::U16Mm as i32,
+                    encoding: options.depth_encoding as i32,
                     width: w,
                     height: h,
                     data,
@@ -417,20 +424,30 @@ fn plan_files(
     files: &BTreeMap<u64, PathBuf>,
     dir: &Path,
     stream: &'static str,
-    depth: bool,
+    depth: Option<&ImportOptions>,
     by_row: &[Option<usize>],
     traj: &Trajectory,
     plan: &mut Plan<Item>,
     diag: &mut Diagnostics,
 ) -> Result<(), ImportError> {
-    let what = if depth { "depth image" } else { "frame" };
+    let what = if depth.is_some() {
+        "depth image"
+    } else {
+        "frame"
+    };
     diag.input(dir).rows += files.len() as u64;
     for (&i, path) in files {
+        if let Some(options) = depth
+            && !options.keeps_depth(stream, i)
+        {
+            diag.skipped(dir, "left out by --depth-every/--depth-streams", 1);
+            continue;
+        }
         match by_row.get(i as usize).copied().flatten() {
             Some(sample) => {
                 let t = traj.samples[sample].t_ns;
                 let path = path.clone();
-                if depth {
+                if depth.is_some() {
                     plan.push(
                         t,
                         prio::DEPTH + stream_rank(stream),
@@ -471,7 +488,7 @@ fn plan_files(
         }
     }
     // Rows without a file: missing frames.
-    if !depth {
+    if depth.is_none() {
         for (row, s) in by_row.iter().enumerate() {
             if s.is_some() && !files.contains_key(&(row as u64)) {
                 let sample = &traj.samples[s.unwrap_or(0)];

@@ -123,24 +123,17 @@ pub fn decode_u8(bytes: &[u8]) -> Result<(Vec<u8>, u32, u32, u32), String> {
 }
 
 /// Decodes a 16-bit grey PNG (depth in millimetres) to little-endian u16 bytes: (bytes, w, h).
-pub fn decode_depth_png(bytes: &[u8]) -> Result<(Vec<u8>, u32, u32), String> {
+pub fn decode_depth_png(bytes: &[u8]) -> Result<(Vec<u16>, u32, u32), String> {
     let img = image::load_from_memory_with_format(bytes, image::ImageFormat::Png)
         .map_err(|e| e.to_string())?;
     let (w, h) = (img.width(), img.height());
-    let luma = match img {
-        image::DynamicImage::ImageLuma16(b) => b,
-        other => {
-            return Err(format!(
-                "depth must be a 16-bit grey PNG, found {:?}",
-                other.color()
-            ));
-        }
-    };
-    let mut out = Vec::with_capacity(luma.len() * 2);
-    for v in luma.into_raw() {
-        out.extend_from_slice(&v.to_le_bytes());
+    match img {
+        image::DynamicImage::ImageLuma16(b) => Ok((b.into_raw(), w, h)),
+        other => Err(format!(
+            "depth must be a 16-bit grey PNG, found {:?}",
+            other.color()
+        )),
     }
-    Ok((out, w, h))
 }
 
 #[cfg(test)]

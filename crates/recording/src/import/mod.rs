@@ -101,6 +101,16 @@ pub struct ImportOptions {
     pub resize_slam: Option<(u32, u32)>,
     /// JPEG quality of re-encoded images (VRS frames, resized images), 1-100 (default 90).
     pub jpeg_quality: u8,
+    /// Re-encode every stored frame (JPEG or PNG) as JPEG at `jpeg_quality`; false keeps the
+    /// source bytes of frames that are not resized.
+    pub reencode_jpeg: bool,
+    /// Keep the GT depth of every Nth frame of each stream (1 = all; ASE counts trajectory rows,
+    /// other layouts the depth frames of the stream).
+    pub depth_every: u32,
+    /// Streams whose GT depth is imported (`rgb`, `slam-left`, `slam-right`); None = all.
+    pub depth_streams: Option<Vec<String>>,
+    /// Payload encoding of GT depth frames (raw u16 or 16-bit PNG; both lossless).
+    pub depth_encoding: v1::DepthEncoding,
     /// Turn every warning into an error.
     pub strict: bool,
     /// At most this many points per `PointObservations` (EFM3D: 20,000).
@@ -129,6 +139,10 @@ impl Default for ImportOptions {
             resize_rgb: None,
             resize_slam: None,
             jpeg_quality: 90,
+            reencode_jpeg: false,
+            depth_every: 1,
+            depth_streams: None,
+            depth_encoding: v1::DepthEncoding::U16Mm,
             strict: false,
             max_points_per_frame: points::EFM3D_MAX_POINTS_PER_FRAME,
             pose_tolerance_ns: 20_000_000,
@@ -150,6 +164,15 @@ impl ImportOptions {
         }
     }
 
+    /// Whether the GT depth of `stream`'s frame number `index` is imported.
+    pub fn keeps_depth(&self, stream: &str, index: u64) -> bool {
+        let listed = self
+            .depth_streams
+            .as_ref()
+            .is_none_or(|l| l.iter().any(|s| s == stream));
+        listed && index.is_multiple_of(u64::from(self.depth_every.max(1)))
+    }
+
     fn validate(&self) -> Result<(), ImportError> {
         let bad = |detail: String| Err(ImportError::Options { detail });
         if self.resize_rgb == Some(0) || self.resize_slam.is_some_and(|(w, h)| w == 0 || h == 0) {
@@ -160,6 +183,21 @@ impl ImportOptions {
                 "JPEG quality {} is not in 1..=100",
                 self.jpeg_quality
             ));
+        }
+        if self.depth_every == 0 {
+            return bad("depth-every must be at least 1".into());
+        }
+        if let Some(l) = &self.depth_streams
+            && let Some(bad_name) = l
+                .iter()
+                .find(|s| !["rgb", "slam-left", "slam-right"].contains(&s.as_str()))
+        {
+            return bad(format!(
+                "unknown depth stream `{bad_name}` (known: rgb, slam-left, slam-right)"
+            ));
+        }
+        if self.depth_encoding == v1::DepthEncoding::Unspecified {
+            return bad("depth encoding must be raw u16 or PNG".into());
         }
         if self.max_points_per_frame == 0 {
             return bad("max points per frame must be positive".into());
