@@ -53,6 +53,7 @@ named!(
     Progress,
     ReplayCommand,
     ReplayState,
+    SceneQuery,
 );
 
 #[cfg(test)]
