@@ -20,6 +20,7 @@ mod pipeline;
 mod reader;
 pub mod testgen;
 mod topic_filter;
+pub mod volume;
 mod wire;
 mod writer;
 

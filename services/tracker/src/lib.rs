@@ -179,7 +179,10 @@ pub async fn run(ctx: NodeContext, cfg: TrackerNodeConfig) -> anyhow::Result<Tra
         let scene = scene_boxes(&tracker, stamp_ns, seq);
         *latest.lock().unwrap_or_else(|e| e.into_inner()) = scene.clone();
         publisher
-            .put(&scene, received.log_time_ns.unwrap_or(stamp_ns.max(0) as u64))
+            .put(
+                &scene,
+                received.log_time_ns.unwrap_or(stamp_ns.max(0) as u64),
+            )
             .await?;
         summary.scene = scene;
         since_snapshot += 1;

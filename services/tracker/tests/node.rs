@@ -184,9 +184,14 @@ async fn a_corrupt_snapshot_is_a_clear_error() {
     let state = dir.path().join("tracker.json");
     std::fs::write(&state, "{ not json").unwrap();
     let h = Harness::new().await.unwrap();
-    let ctx = egovox_bus::NodeContext::new(h.bus(), "tracker", Pace::Lockstep, h.shutdown_token().clone())
-        .await
-        .unwrap();
+    let ctx = egovox_bus::NodeContext::new(
+        h.bus(),
+        "tracker",
+        Pace::Lockstep,
+        h.shutdown_token().clone(),
+    )
+    .await
+    .unwrap();
     let cfg = TrackerNodeConfig {
         state: Some(state.clone()),
         ..TrackerNodeConfig::default()
