@@ -75,8 +75,17 @@ fn sim_demo_has_every_stream_and_ground_truth() {
     let depth: Vec<v1::DepthFrame> = decode_all(&topics, "gt/depth/rgb");
     let mm = decode_depth_mm(&depth[0]).unwrap();
     assert_eq!(mm.len(), 240 * 240);
-    let valid = mm.iter().filter(|&&d| d > 0).count();
-    assert!(valid > 240 * 240 / 2, "{valid} pixels with depth");
+    let mut valid: Vec<u16> = mm.iter().copied().filter(|&d| d > 0).collect();
+    assert!(
+        valid.len() > 240 * 240 / 2,
+        "{} pixels with depth",
+        valid.len()
+    );
+    // Indoor ray distances: a byte-swapped or mis-scaled payload fails here.
+    valid.sort_unstable();
+    let (median, max) = (valid[valid.len() / 2], valid[valid.len() - 1]);
+    assert!((300..=8000).contains(&median), "median depth {median} mm");
+    assert!(max <= 20_000, "max depth {max} mm");
     let points: Vec<v1::PointObservations> = decode_all(&topics, "sensor/points");
     let mean = points.iter().map(|p| p.uid.len()).sum::<usize>() / points.len();
     assert!((200..=20_000).contains(&mean), "{mean} points per frame");

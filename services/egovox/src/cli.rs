@@ -52,6 +52,8 @@ pub enum Command {
         #[arg(long)]
         no_gt: bool,
     },
+    /// EFM3D benchmark metrics of files: 3D detection mAP (OBB CSV) or mesh accuracy/completeness (PLY).
+    Eval(crate::eval_cmd::EvalArgs),
     /// Import an Aria dataset folder (ASE, MPS, ADT; VRS images) into an MCAP recording.
     Import(crate::import_cmd::ImportArgs),
     /// Export a channel of a recording to a file format of the reference tools.
@@ -257,6 +259,18 @@ pub struct PipelineArgs {
     /// Do not record the run.
     #[arg(long)]
     pub no_record: bool,
+    /// What the fuser fuses into DIR/mesh.ply: the recording's GT depth (TSDF), or nothing.
+    #[arg(long, value_enum, default_value = "gt-depth")]
+    pub surface: SurfaceArg,
     #[command(flatten)]
     pub bus: BusArgs,
+}
+
+/// Surface source of the pipeline's fuser.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SurfaceArg {
+    /// TSDF fusion of `gt/depth/rgb` (the paper's GT-depth surface baseline).
+    GtDepth,
+    /// No fuser.
+    None,
 }

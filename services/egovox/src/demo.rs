@@ -11,7 +11,7 @@ use egovox_bus::{Bus, NodeContext, ShutdownToken};
 use egovox_recording::RecordingReader;
 use egovox_replayer::{ReplayHandle, ReplayerConfig};
 
-use crate::cli::PipelineArgs;
+use crate::cli::{PipelineArgs, SurfaceArg};
 
 /// The shipped default recording: `recordings/sim-demo.mcap` (a 60 s simulated scene) from the
 /// working directory, else from the source tree the binary was built from.
@@ -52,6 +52,20 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
         };
         sinks.push("recorder".to_string());
         Some(tokio::spawn(egovox_recorder::run(ctx, cfg)))
+    };
+
+    let fuser = match args.surface {
+        SurfaceArg::GtDepth => {
+            let ctx = NodeContext::new(&bus, "fuser", args.pace, shutdown.clone()).await?;
+            let cfg = egovox_fuser::FuserConfig {
+                source: egovox_fuser::SurfaceSource::GtDepth,
+                stop_on_eos: true,
+                ..Default::default()
+            };
+            sinks.push("fuser".to_string());
+            Some(tokio::spawn(egovox_fuser::run(ctx, cfg)))
+        }
+        SurfaceArg::None => None,
     };
 
     let handle = ReplayHandle::default();
@@ -111,6 +125,10 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
         Some(r) => Some(r.await.context("recorder task")??),
         None => None,
     };
+    let surface = match fuser {
+        Some(f) => Some(f.await.context("fuser task")??),
+        None => None,
+    };
     let wall = started.elapsed().as_secs_f64();
     if let Err(e) = bus.session().close().await {
         tracing::debug!(error = %e, "session close");
@@ -155,6 +173,22 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
         if back.recovery().is_some() || back.message_count() != r.messages {
             bail!("recorded file {} is incomplete", r.path.display());
         }
+    }
+    if let Some(f) = &surface {
+        let path = args.out.join("mesh.ply");
+        f.mesh
+            .write_ply(&path, egovox_scene::PlyFormat::Binary)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        println!(
+            "  surface (GT-depth TSDF): {} depth frames fused, {} rejected; mesh {} vertices, {} triangles, {:.1} m^2; grid {:.1} MB; written to {}",
+            f.fused,
+            f.rejected,
+            f.mesh.vertices.len(),
+            f.mesh.triangles.len(),
+            f.mesh.area(),
+            f.grid_bytes as f64 / 1e6,
+            path.display()
+        );
     }
     Ok(())
 }

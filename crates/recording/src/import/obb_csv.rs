@@ -26,6 +26,8 @@ pub const OBB_CSV_HEADER: &str = "time_ns,tx_world_object,ty_world_object,tz_wor
 pub struct ObbRow {
     /// `time_ns`.
     pub time_ns: i64,
+    /// 1-based line of the row in its file (for error messages of later checks).
+    pub line: u64,
     /// The box.
     pub obb: v1::OrientedBox,
 }
@@ -86,6 +88,7 @@ pub(crate) fn read_obb_csv_with(
     'rows: while r.next_row()? {
         rows += 1;
         let time_ns = r.i64(cols[0])?;
+        let line = r.line();
         let mut v = [0f64; 10];
         for k in 0..10 {
             v[k] = r.f64(cols[k + 1])?;
@@ -125,7 +128,7 @@ pub(crate) fn read_obb_csv_with(
             diag.skip_row(r.here(), "invalid box", format!("{e}; box skipped"))?;
             continue;
         }
-        out.push(ObbRow { time_ns, obb });
+        out.push(ObbRow { time_ns, line, obb });
     }
     let input = diag.input(path);
     input.rows += rows;
