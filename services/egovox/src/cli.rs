@@ -77,6 +77,74 @@ pub enum NodeCommand {
     Replayer(ReplayArgs),
     /// The recorder node.
     Recorder(RecordArgs),
+    /// The tracker node: pred/obbs -> scene/obbs (and its queryable).
+    Tracker(TrackerArgs),
+    /// The fuser node: pred/occupancy or gt/depth/{stream} -> scene/mesh (and its queryable).
+    Fuser(FuserArgs),
+}
+
+/// Flags of `node tracker`.
+#[derive(Args, Debug)]
+pub struct TrackerArgs {
+    /// Snapshot file: restored at start when present, written every --snapshot-every updates.
+    #[arg(long)]
+    pub state: Option<PathBuf>,
+    #[arg(long, default_value_t = 10)]
+    pub snapshot_every: u64,
+    /// The paper's tracker settings instead of the released ones.
+    #[arg(long)]
+    pub paper: bool,
+    /// Write the final scene in efm3d's OBB CSV format here.
+    #[arg(long)]
+    pub out_csv: Option<PathBuf>,
+    /// Finish when the replayer reaches the end of its stream.
+    #[arg(long)]
+    pub stop_on_eos: bool,
+    #[arg(long, default_value = "lockstep")]
+    pub pace: Pace,
+    /// Node name.
+    #[arg(long, default_value = "tracker")]
+    pub name: String,
+    #[command(flatten)]
+    pub bus: BusArgs,
+}
+
+/// What `node fuser` fuses.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FuserSourceArg {
+    /// Local occupancy volumes on pred/occupancy.
+    Occupancy,
+    /// GT depth frames on gt/depth/{--depth-stream}, through a TSDF.
+    GtDepth,
+}
+
+/// Flags of `node fuser`.
+#[derive(Args, Debug)]
+pub struct FuserArgs {
+    #[arg(long, value_enum, default_value = "occupancy")]
+    pub source: FuserSourceArg,
+    #[arg(long, default_value = "rgb")]
+    pub depth_stream: String,
+    /// Global voxel size (m).
+    #[arg(long, default_value_t = 0.04)]
+    pub voxel_m: f64,
+    /// TSDF truncation (m).
+    #[arg(long, default_value_t = 0.12)]
+    pub truncation_m: f64,
+    /// Publish a mesh after this many fused inputs.
+    #[arg(long, default_value_t = 10)]
+    pub mesh_every: u64,
+    /// Write the final mesh as binary PLY here.
+    #[arg(long)]
+    pub out_ply: Option<PathBuf>,
+    #[arg(long)]
+    pub stop_on_eos: bool,
+    #[arg(long, default_value = "lockstep")]
+    pub pace: Pace,
+    #[arg(long, default_value = "fuser")]
+    pub name: String,
+    #[command(flatten)]
+    pub bus: BusArgs,
 }
 
 #[derive(Subcommand, Debug)]

@@ -17,7 +17,7 @@ use clap::Parser;
 use egovox_bus::{Bus, NodeContext, ShutdownToken};
 use egovox_proto::v1;
 
-use cli::{Cli, Command, ControlOp, NodeCommand};
+use cli::{Cli, Command, ControlOp, FuserSourceArg, NodeCommand};
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
@@ -182,6 +182,70 @@ async fn run_node(node: NodeCommand) -> anyhow::Result<()> {
             );
             close(bus).await;
         }
+        NodeCommand::Tracker(a) => {
+            let bus = Bus::open(&a.bus.to_config()).await?;
+            let ctx = NodeContext::new(&bus, &a.name, a.pace, shutdown).await?;
+            let cfg = egovox_tracker::TrackerNodeConfig {
+                tracker: if a.paper {
+                    egovox_scene::TrackerConfig::paper()
+                } else {
+                    egovox_scene::TrackerConfig::released()
+                },
+                state: a.state.clone(),
+                snapshot_every: a.snapshot_every,
+                stop_on_eos: a.stop_on_eos,
+            };
+            let s = egovox_tracker::run(ctx, cfg)
+                .await
+                .context("tracker failed")?;
+            if let Some(path) = &a.out_csv {
+                write_scene_csv(path, &s.scene)?;
+            }
+            eprintln!(
+                "tracker: {} updates, {} detections ({} boxes and {} messages rejected), {} scene boxes",
+                s.updates,
+                s.detections,
+                s.rejected_boxes,
+                s.rejected_messages,
+                s.scene.boxes.len()
+            );
+            close(bus).await;
+        }
+        NodeCommand::Fuser(a) => {
+            let bus = Bus::open(&a.bus.to_config()).await?;
+            let ctx = NodeContext::new(&bus, &a.name, a.pace, shutdown).await?;
+            let cfg = egovox_fuser::FuserConfig {
+                source: match a.source {
+                    FuserSourceArg::Occupancy => egovox_fuser::SurfaceSource::Occupancy,
+                    FuserSourceArg::GtDepth => egovox_fuser::SurfaceSource::GtDepth,
+                },
+                depth_stream: a.depth_stream.clone(),
+                occupancy: egovox_scene::OccupancyConfig {
+                    voxel_m: a.voxel_m,
+                    ..Default::default()
+                },
+                tsdf: egovox_scene::TsdfConfig {
+                    voxel_m: a.voxel_m,
+                    truncation_m: a.truncation_m,
+                    ..Default::default()
+                },
+                mesh_every: a.mesh_every,
+                stop_on_eos: a.stop_on_eos,
+            };
+            let s = egovox_fuser::run(ctx, cfg).await.context("fuser failed")?;
+            if let Some(path) = &a.out_ply {
+                s.mesh
+                    .write_ply(path, egovox_scene::PlyFormat::Binary)
+                    .with_context(|| format!("cannot write {}", path.display()))?;
+            }
+            eprintln!(
+                "fuser: {} inputs fused, {} rejected; mesh {} triangles",
+                s.fused,
+                s.rejected,
+                s.mesh.triangles.len()
+            );
+            close(bus).await;
+        }
         NodeCommand::Recorder(a) => {
             let bus = Bus::open(&a.bus.to_config()).await?;
             let ctx = NodeContext::new(&bus, &a.name, a.pace, shutdown).await?;
@@ -204,4 +268,20 @@ async fn close(bus: Bus) {
     if let Err(e) = bus.session().close().await {
         tracing::debug!(error = %e, "session close");
     }
+}
+
+/// The scene boxes in efm3d's OBB CSV format, all rows at the scene's stamp.
+pub fn write_scene_csv(
+    path: &std::path::Path,
+    scene: &egovox_proto::v1::Boxes,
+) -> anyhow::Result<()> {
+    let file =
+        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    let t = scene.header.as_ref().map_or(0, |h| h.stamp_ns);
+    egovox_recording::import::write_obb_rows(
+        std::io::BufWriter::new(file),
+        scene.boxes.iter().map(|b| (t, b)),
+    )
+    .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
 }

@@ -43,7 +43,9 @@ pub use adt::import_adt;
 pub use ase::import_ase;
 pub use error::{ImportError, Location, PIP_INSTALL};
 pub use mps::import_mps;
-pub use obb_csv::{ExportSummary, OBB_CSV_HEADER, ObbRow, export_obbs, read_obb_csv};
+pub use obb_csv::{
+    ExportSummary, OBB_CSV_HEADER, ObbRow, export_obbs, read_obb_csv, write_obb_rows,
+};
 pub use report::{Diagnostics, ImportReport, InputSummary, Warning};
 pub use vrs::PythonConfig;
 
