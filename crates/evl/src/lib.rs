@@ -1,1 +1,18 @@
-//! Egocentric Voxel Lifting (EVL) in candle.
+//! Egocentric Voxel Lifting (EVL) in candle, with the structure and key names of the released
+//! reference model so its checkpoints load by path.
+//!
+//! Inputs: snippets of posed, calibrated Aria frames and semi-dense points (`data` builds them from
+//! scene folders; the lifter takes them from any source). Outputs: the lifted feature volume
+//! (`lifter`), dense head outputs and decoded 3D boxes (`net3d`), and training targets (`data`).
+//! `weights` loads rule-generated, safetensors or torch weights strictly; `ops` holds the CPU
+//! custom ops candle lacks, with backward passes. This crate never touches the bus or the clock.
+
+pub mod config;
+pub mod data;
+pub mod dpt;
+pub mod fixtures;
+pub mod lifter;
+pub mod net3d;
+pub mod ops;
+pub mod vit;
+pub mod weights;

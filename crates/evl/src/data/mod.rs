@@ -1,0 +1,111 @@
+//! Training data for EVL: scene folders in the ASE layout, 1 s snippets, augmentation and
+//! dense voxel targets.
+//!
+//! Inputs: a scene folder as the simulator (or ASE) writes it (images, ray-distance depth,
+//! `trajectory.csv`, `calibration.json`, efm3d OBB CSVs, MPS semi-dense points). Outputs:
+//! [`Snippet`]s (images as `(T, C, H, W)` f32 tensors, `CameraTw` rows, lifter poses, points,
+//! visible GT boxes, GT depth) and [`Targets`] on the EVL voxel grid shaped like the heads'
+//! outputs. Geometry is f64 throughout; only images, points and targets are f32.
+//! Nothing here runs a network or writes files.
+
+pub mod augment;
+pub mod scene;
+pub mod snippet;
+pub mod targets;
+
+use std::path::PathBuf;
+
+pub use augment::{
+    AugmentRecord, Augmentation, GeometricAugment, PhotometricAugment, PhotometricParams,
+};
+pub use scene::{NUM_CLASSES, SceneBox, SceneCamera, SceneData};
+pub use snippet::{
+    DEFAULT_MAX_POINTS_PER_FRAME, Snippet, SnippetOptions, StreamSnippet, camera_tw, pose_from_se3,
+};
+pub use targets::{
+    OccupancyRays, TargetBuilder, TargetConfig, Targets, VoxelBox, VoxelGrid, YawConvention,
+    canonical_yaw_size,
+};
+
+/// A camera stream of an Aria-like device.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Stream {
+    /// `camera-rgb` (3 channels).
+    Rgb,
+    /// `camera-slam-left` (grey; the device frame).
+    SlamLeft,
+    /// `camera-slam-right` (grey).
+    SlamRight,
+}
+
+impl Stream {
+    /// All streams in Aria order.
+    pub const ALL: [Stream; 3] = [Stream::Rgb, Stream::SlamLeft, Stream::SlamRight];
+
+    /// The stream name egovox uses (`rgb`, `slam-left`, `slam-right`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Stream::Rgb => "rgb",
+            Stream::SlamLeft => "slam-left",
+            Stream::SlamRight => "slam-right",
+        }
+    }
+
+    /// Image channels: 3 for RGB, 1 for the grey SLAM cameras.
+    pub fn channels(self) -> usize {
+        match self {
+            Stream::Rgb => 3,
+            Stream::SlamLeft | Stream::SlamRight => 1,
+        }
+    }
+
+    /// The stream of a name as [`Stream::name`] writes it.
+    pub fn from_name(name: &str) -> Option<Stream> {
+        Stream::ALL.into_iter().find(|s| s.name() == name)
+    }
+
+    /// Default image folder and file pattern (`prefix`, `suffix` around the 7-digit frame).
+    fn default_files(self) -> (&'static str, &'static str, &'static str) {
+        match self {
+            Stream::Rgb => ("rgb", "vignette", ".jpg"),
+            Stream::SlamLeft => ("slam_left", "frame", ".png"),
+            Stream::SlamRight => ("slam_right", "frame", ".png"),
+        }
+    }
+}
+
+/// Errors of scene loading, snippet sampling and target building. Messages end with the path.
+#[derive(Debug, thiserror::Error)]
+pub enum DataError {
+    /// A file or folder could not be read.
+    #[error("cannot read ({source}): {}", path.display())]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    /// Bad content at a line of a text file (`line` is 1-based; 0 = the file as a whole).
+    #[error("line {line}: {detail}: {}", path.display())]
+    Parse {
+        path: PathBuf,
+        line: u64,
+        detail: String,
+    },
+    /// A file the requested data needs is absent.
+    #[error("missing {what}: {}", path.display())]
+    Missing { what: String, path: PathBuf },
+    /// An image could not be decoded or has the wrong size.
+    #[error("image: {detail}: {}", path.display())]
+    Image { path: PathBuf, detail: String },
+    /// An error of the Aria file readers (it names file, line and column).
+    #[error(transparent)]
+    Import(#[from] egovox_recording::import::ImportError),
+    /// A request that does not fit the scene (frame range, stream, sizes).
+    #[error("{0}")]
+    Request(String),
+    #[error(transparent)]
+    Geom(#[from] egovox_geom::GeomError),
+    #[error(transparent)]
+    Lifter(#[from] crate::lifter::LifterError),
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+}
