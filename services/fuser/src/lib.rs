@@ -204,6 +204,11 @@ pub async fn run(ctx: NodeContext, cfg: FuserConfig) -> anyhow::Result<FuserSumm
         }
     };
     ctx.announce().await?;
+    let out = MeshOutput {
+        publisher,
+        latest,
+        label,
+    };
 
     let mut summary = FuserSummary::default();
     let mut since_mesh = 0u64;
@@ -235,47 +240,38 @@ pub async fn run(ctx: NodeContext, cfg: FuserConfig) -> anyhow::Result<FuserSumm
         since_mesh += 1;
         if since_mesh >= cfg.mesh_every.max(1) {
             since_mesh = 0;
-            publish(
-                &publisher,
-                &latest,
-                &fusion,
-                label,
-                last_stamp,
-                last_log,
-                &mut summary,
-            )
-            .await?;
+            out.publish(&fusion, last_stamp, last_log, &mut summary)
+                .await?;
         }
     }
-    publish(
-        &publisher,
-        &latest,
-        &fusion,
-        label,
-        last_stamp,
-        last_log,
-        &mut summary,
-    )
-    .await?;
+    out.publish(&fusion, last_stamp, last_log, &mut summary)
+        .await?;
     summary.grid_bytes = fusion.grid_bytes();
     ctx.close().await;
     Ok(summary)
 }
 
-async fn publish(
-    publisher: &egovox_bus::Publisher<v1::Mesh>,
-    latest: &Arc<Mutex<v1::Mesh>>,
-    fusion: &Fusion,
-    label: &str,
-    stamp_ns: i64,
-    log_ns: u64,
-    summary: &mut FuserSummary,
-) -> anyhow::Result<()> {
-    let mesh = fusion.mesh();
-    summary.meshes_published += 1;
-    let msg = mesh_message(&mesh, label, stamp_ns, summary.meshes_published);
-    *latest.lock().unwrap_or_else(|e| e.into_inner()) = msg.clone();
-    publisher.put(&msg, log_ns).await?;
-    summary.mesh = mesh;
-    Ok(())
+/// Publishes meshes of the fusion and keeps the latest for the queryable.
+struct MeshOutput {
+    publisher: egovox_bus::Publisher<v1::Mesh>,
+    latest: Arc<Mutex<v1::Mesh>>,
+    label: &'static str,
+}
+
+impl MeshOutput {
+    async fn publish(
+        &self,
+        fusion: &Fusion,
+        stamp_ns: i64,
+        log_ns: u64,
+        summary: &mut FuserSummary,
+    ) -> anyhow::Result<()> {
+        let mesh = fusion.mesh();
+        summary.meshes_published += 1;
+        let msg = mesh_message(&mesh, self.label, stamp_ns, summary.meshes_published);
+        *self.latest.lock().unwrap_or_else(|e| e.into_inner()) = msg.clone();
+        self.publisher.put(&msg, log_ns).await?;
+        summary.mesh = mesh;
+        Ok(())
+    }
 }
