@@ -236,21 +236,25 @@ fn check_boxes(run: &Run) {
     );
 
     let boxes = dets.boxes();
-    let fields: [(&str, usize, Box<dyn Fn(usize, usize) -> f32>); 4] = [
-        ("boxes_voxel/centre", 3, Box::new(|i, j| boxes[i].centre[j])),
-        ("boxes_voxel/size", 3, Box::new(|i, j| boxes[i].size[j])),
-        ("boxes_voxel/yaw", 1, Box::new(|i, _| boxes[i].yaw)),
-        ("boxes_voxel/prob", 1, Box::new(|i, _| boxes[i].prob)),
+    let fields: [(&str, Vec<f32>); 4] = [
+        (
+            "boxes_voxel/centre",
+            boxes.iter().flat_map(|b| b.centre).collect(),
+        ),
+        (
+            "boxes_voxel/size",
+            boxes.iter().flat_map(|b| b.size).collect(),
+        ),
+        ("boxes_voxel/yaw", boxes.iter().map(|b| b.yaw).collect()),
+        ("boxes_voxel/prob", boxes.iter().map(|b| b.prob).collect()),
     ];
-    for (key, width, get) in fields {
+    for (key, ours) in fields {
         let r = vec_f32(fx, key);
         let amax = max_abs(&r);
-        let mut worst = 0f64;
-        for i in 0..n_valid {
-            for j in 0..width {
-                worst = worst.max((get(i, j) as f64 - r[i * width + j] as f64).abs());
-            }
-        }
+        let worst = ours
+            .iter()
+            .zip(&r)
+            .fold(0f64, |m, (a, b)| m.max((*a as f64 - *b as f64).abs()));
         eprintln!("{}: {key} max|d| {worst:.3e} (abs-max {amax:.3})", run.name);
         assert!(
             worst <= REL_TOL * amax,

@@ -177,7 +177,7 @@ pub fn voxel_to_obbs(
         let mut cand: Vec<(f32, usize)> = probs
             .iter()
             .enumerate()
-            .filter(|(_, p)| !(**p < cfg.det_thresh) && !p.is_nan())
+            .filter(|(_, p)| **p >= cfg.det_thresh)
             .map(|(i, p)| (*p, i))
             .collect();
         cand.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));

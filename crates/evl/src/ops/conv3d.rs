@@ -10,7 +10,7 @@
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
-use super::gemm_util::{MatRef, sgemm, sgemm_raw};
+use super::gemm_util::{MatRef, sgemm};
 use super::{OpsError, SyncPtr, f32_slice, prepare};
 
 /// Stride and zero padding per axis `(D, H, W)`.
@@ -264,87 +264,89 @@ pub(crate) fn forward_item(
 ) {
     let (n_out, k_len) = (g.n_out(), g.k_len());
     let out_ptr = SyncPtr(out.as_mut_ptr());
-    // bias, then the optional ReLU, on the tile while it is in cache
-    let add_bias = |c0: usize, nt: usize| {
-        if bias.is_none() && !relu {
-            return;
-        }
+    // The GEMMs write a compact `c_out x nt` tile (writing straight into the output, whose
+    // channel rows are a whole volume apart, made the micro-kernels stall on every store);
+    // the copy out adds the bias and applies the optional ReLU.
+    let store = |tile: &[f32], c0: usize, nt: usize| {
         for co in 0..g.c_out {
             let bv = bias.map_or(0.0, |b| b[co]);
+            let src = &tile[co * nt..(co + 1) * nt];
             // SAFETY: columns c0..c0+nt of each output channel belong to this work item.
-            let s = unsafe { out_ptr.slice(co * n_out + c0, nt) };
+            let dst = unsafe { out_ptr.slice(co * n_out + c0, nt) };
             if relu {
-                for v in s {
-                    *v = (*v + bv).max(0.0);
+                for (d, v) in dst.iter_mut().zip(src) {
+                    *d = (*v + bv).max(0.0);
                 }
             } else {
-                for v in s {
-                    *v += bv;
+                for (d, v) in dst.iter_mut().zip(src) {
+                    *d = *v + bv;
                 }
             }
         }
     };
     if g.is_pointwise() {
         let n_chunks = n_out.div_ceil(POINTWISE_COLS);
-        (0..n_chunks).into_par_iter().for_each(|t| {
-            let c0 = t * POINTWISE_COLS;
-            let nt = POINTWISE_COLS.min(n_out - c0);
-            // SAFETY: chunk t owns columns c0..c0+nt of every row of `out`.
-            unsafe {
-                sgemm_raw(
+        (0..n_chunks)
+            .into_par_iter()
+            .for_each_init(Vec::new, |tile: &mut Vec<f32>, t| {
+                let c0 = t * POINTWISE_COLS;
+                let nt = POINTWISE_COLS.min(n_out - c0);
+                tile.resize(g.c_out * nt, 0.0);
+                sgemm(
                     g.c_out,
                     nt,
                     g.c_in,
-                    out_ptr.at(c0),
-                    n_out,
+                    &mut tile[..g.c_out * nt],
+                    0,
+                    nt,
                     false,
                     MatRef::new(w, 0, k_len, 1),
                     MatRef::new(x, c0, n_out, 1),
+                    1,
                 );
-            }
-            add_bias(c0, nt);
-        });
+                store(&tile[..g.c_out * nt], c0, nt);
+            });
         return;
     }
     let ow = g.out_dims[2];
     // Wide inputs are split into channel chunks of at most FWD_CHUNK_K GEMM rows, accumulated
-    // into the output tile: one GEMM per (tile, chunk) keeps the weight panel and the col tile
-    // at the sizes where the kernels run fastest (a single K = 3456 GEMM ran ~3x slower).
+    // into the tile, so the weight panel and the col tile stay near the L2 size.
     let kk = g.k[0] * g.k[1] * g.k[2];
     let chunk_ci = (FWD_CHUNK_K / kk).clamp(1, g.c_in);
     let chunk_k = chunk_ci * kk;
     let cols = (COL_TILE_FLOATS / chunk_k).clamp(64, 4096);
     let tile_rows = (cols / ow).max(1);
     let n_tiles = g.out_rows().div_ceil(tile_rows);
-    (0..n_tiles)
-        .into_par_iter()
-        .for_each_init(Vec::new, |col: &mut Vec<f32>, t| {
+    (0..n_tiles).into_par_iter().for_each_init(
+        || (Vec::new(), Vec::new()),
+        |(col, tile): &mut (Vec<f32>, Vec<f32>), t| {
             let r0 = t * tile_rows;
             let r1 = (r0 + tile_rows).min(g.out_rows());
             let nt = (r1 - r0) * ow;
+            tile.resize(g.c_out * nt, 0.0);
             let mut c0 = 0;
             while c0 < g.c_in {
                 let c1 = (c0 + chunk_ci).min(g.c_in);
                 let rows = (c1 - c0) * kk;
                 col.resize(rows * nt, 0.0);
                 vol2col_channels(g, x, r0, r1, c0..c1, &mut col[..rows * nt]);
-                // SAFETY: tile t owns columns r0*ow..r1*ow of every row of `out`.
-                unsafe {
-                    sgemm_raw(
-                        g.c_out,
-                        nt,
-                        rows,
-                        out_ptr.at(r0 * ow),
-                        n_out,
-                        c0 > 0,
-                        MatRef::new(w, c0 * kk, k_len, 1),
-                        MatRef::new(&col[..rows * nt], 0, nt, 1),
-                    );
-                }
+                sgemm(
+                    g.c_out,
+                    nt,
+                    rows,
+                    &mut tile[..g.c_out * nt],
+                    0,
+                    nt,
+                    c0 > 0,
+                    MatRef::new(w, c0 * kk, k_len, 1),
+                    MatRef::new(&col[..rows * nt], 0, nt, 1),
+                    1,
+                );
                 c0 = c1;
             }
-            add_bias(r0 * ow, nt);
-        });
+            store(&tile[..g.c_out * nt], r0 * ow, nt);
+        },
+    );
 }
 
 /// Input gradient for one batch item: `dx` (`c_in x n_in`) is overwritten.
@@ -354,24 +356,67 @@ pub(crate) fn backward_input_item(g: &ConvGeom, dy: &[f32], w: &[f32], dx: &mut 
         let n = n_out;
         let dx_ptr = SyncPtr(dx.as_mut_ptr());
         let n_chunks = n.div_ceil(POINTWISE_COLS);
-        (0..n_chunks).into_par_iter().for_each(|t| {
-            let c0 = t * POINTWISE_COLS;
-            let nt = POINTWISE_COLS.min(n - c0);
-            // SAFETY: chunk t owns columns c0..c0+nt of every row of `dx`.
-            unsafe {
-                sgemm_raw(
+        (0..n_chunks)
+            .into_par_iter()
+            .for_each_init(Vec::new, |tile: &mut Vec<f32>, t| {
+                let c0 = t * POINTWISE_COLS;
+                let nt = POINTWISE_COLS.min(n - c0);
+                tile.resize(g.c_in * nt, 0.0);
+                sgemm(
                     g.c_in,
                     nt,
                     g.c_out,
-                    dx_ptr.at(c0),
-                    n,
+                    &mut tile[..g.c_in * nt],
+                    0,
+                    nt,
                     false,
                     MatRef::new(w, 0, 1, k_len),
                     MatRef::new(dy, c0, n, 1),
+                    1,
                 );
-            }
-        });
+                for ci in 0..g.c_in {
+                    // SAFETY: chunk t owns columns c0..c0+nt of every row of `dx`.
+                    let d = unsafe { dx_ptr.slice(ci * n + c0, nt) };
+                    d.copy_from_slice(&tile[ci * nt..(ci + 1) * nt]);
+                }
+            });
         return;
+    }
+    if g.stride == [1; 3] && (0..3).all(|a| g.pad[a] < g.k[a]) {
+        // Stride 1: dX is the forward convolution of dY with the flipped, transposed kernel and
+        // padding k-1-p, which runs on the faster forward path.
+        let [kd, kh, kw] = g.k;
+        let mut wt = vec![0f32; w.len()];
+        for co in 0..g.c_out {
+            for ci in 0..g.c_in {
+                for a in 0..kd {
+                    for b in 0..kh {
+                        for c in 0..kw {
+                            let src = (((co * g.c_in + ci) * kd + a) * kh + b) * kw + c;
+                            let dst = (((ci * g.c_out + co) * kd + (kd - 1 - a)) * kh
+                                + (kh - 1 - b))
+                                * kw
+                                + (kw - 1 - c);
+                            wt[dst] = w[src];
+                        }
+                    }
+                }
+            }
+        }
+        let cfg = Conv3dConfig {
+            stride: [1; 3],
+            padding: [
+                g.k[0] - 1 - g.pad[0],
+                g.k[1] - 1 - g.pad[1],
+                g.k[2] - 1 - g.pad[2],
+            ],
+        };
+        if let Ok(gt) = ConvGeom::new(g.c_out, g.out_dims, g.c_in, g.k, cfg)
+            && gt.out_dims == g.in_dims
+        {
+            forward_item(&gt, dy, &wt, None, false, dx);
+            return;
+        }
     }
     dx.fill(0.0);
     let dx_ptr = SyncPtr(dx.as_mut_ptr());
@@ -915,16 +960,6 @@ mod tests {
             let p: Vec<f32> = gp.get(v).unwrap().flatten_all().unwrap().to_vec1().unwrap();
             assert_eq!(a, p);
         }
-    }
-
-    #[test]
-    #[ignore]
-    fn scratch_timing() {
-        let x = tensor(&[1, 128, 96, 96, 96], 1);
-        let w = tensor(&[128, 128, 3, 3, 3], 2);
-        let t0 = std::time::Instant::now();
-        let _ = conv3d(&x, &w, None, Conv3dConfig::new(1, 1)).unwrap();
-        eprintln!("conv 128 @ 96^3: {:.2} s", t0.elapsed().as_secs_f64());
     }
 
     #[test]
