@@ -8,11 +8,13 @@
 //! custom ops candle lacks, with backward passes. This crate never touches the bus or the clock.
 
 pub mod config;
+pub mod cpu;
 pub mod data;
 pub mod dpt;
 pub mod fixtures;
 pub mod lifter;
 pub mod net3d;
 pub mod ops;
+pub mod train;
 pub mod vit;
 pub mod weights;

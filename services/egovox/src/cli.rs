@@ -52,6 +52,8 @@ pub enum Command {
         #[arg(long)]
         no_gt: bool,
     },
+    /// Train the cpu EVL model on simulated scenes.
+    Train(crate::train_cmd::TrainArgs),
     /// EFM3D benchmark metrics of files: 3D detection mAP (OBB CSV) or mesh accuracy/completeness (PLY).
     Eval(crate::eval_cmd::EvalArgs),
     /// Import an Aria dataset folder (ASE, MPS, ADT; VRS images) into an MCAP recording.

@@ -9,6 +9,7 @@ mod demo;
 mod eval_cmd;
 mod import_cmd;
 mod sim_cmd;
+mod train_cmd;
 
 use std::time::Duration;
 
@@ -96,6 +97,7 @@ async fn dispatch(cmd: Command) -> anyhow::Result<()> {
         Command::Bench(a) => bench::run(a).await,
         // File work plus child processes: keep it off the async workers.
         Command::Eval(a) => blocking(move || eval_cmd::run(a)).await,
+        Command::Train(a) => blocking(move || train_cmd::run(a)).await,
         Command::Import(a) => blocking(move || import_cmd::run(a)).await,
         Command::Export(a) => blocking(move || import_cmd::run_export(a)).await,
         Command::Sim(a) => blocking(move || sim_cmd::run(a)).await,
