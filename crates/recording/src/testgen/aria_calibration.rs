@@ -2,7 +2,8 @@
 //!
 //! The numbers come from the Aria Digital Twin (ADT) sample clip calibration, as stored in
 //! `shared/vectors/fisheye624/adt_camera_rgb_240.json` (RGB already rescaled from 1408 to 240
-//! pixels) and `adt_camera_slam_left.json` / `adt_camera_slam_right.json` (640x480). Rotations of
+//! pixels) and `adt_camera_slam_left.json` / `adt_camera_slam_right.json` (640x480; the SLAM values are
+//! `egovox_geom::aria`'s, the one home of the reference calibrations). Rotations of
 //! `T_device_camera` are the JSON matrices converted to unit quaternions (w, x, y, z).
 
 /// One Aria camera's Fisheye624 calibration at its native resolution.
@@ -68,23 +69,7 @@ pub const ADT_SLAM_LEFT_640: AriaCalibration = AriaCalibration {
     label: "camera-slam-left",
     width: 640,
     height: 480,
-    params: [
-        241.0924812381835,
-        316.6383122025797,
-        237.0248677681421,
-        -0.02556123097687011,
-        0.09847331936104091,
-        -0.06750086779081803,
-        0.009484251398731337,
-        0.002331757393673257,
-        -0.0005746307420191288,
-        0.001146236083742114,
-        -0.001498851487358559,
-        -0.00123337629770084,
-        -0.0001196746852568052,
-        0.002285696451761395,
-        -5.648804313856532e-05,
-    ],
+    params: egovox_geom::aria::ADT_SLAM_LEFT_640_PARAMS,
     valid_radius: 330.0,
     max_solid_angle: 1.4,
     q_device_camera: [1.0, 0.0, 0.0, 0.0],
@@ -96,36 +81,11 @@ pub const ADT_SLAM_RIGHT_640: AriaCalibration = AriaCalibration {
     label: "camera-slam-right",
     width: 640,
     height: 480,
-    params: [
-        241.0794006560098,
-        317.8779842776632,
-        238.2045722980715,
-        -0.02534979127436547,
-        0.09753838193062647,
-        -0.06689939727565536,
-        0.009687761670493508,
-        0.002042581073899968,
-        -0.0005031942332718731,
-        0.001744406294412929,
-        -0.001044008737194999,
-        -0.001334316595204881,
-        -6.986144768824731e-05,
-        0.002315182367423934,
-        0.0001963854025410266,
-    ],
+    params: egovox_geom::aria::ADT_SLAM_RIGHT_640_PARAMS,
     valid_radius: 330.0,
     max_solid_angle: 1.4,
-    q_device_camera: [
-        0.7868006326388833,
-        0.6165445004524356,
-        0.00679830987936722,
-        0.027774564329505584,
-    ],
-    t_device_camera: [
-        0.005676756063494369,
-        -0.1121530885719574,
-        -0.08683891768170658,
-    ],
+    q_device_camera: egovox_geom::aria::ADT_SLAM_RIGHT_T_DEVICE_CAMERA.0,
+    t_device_camera: egovox_geom::aria::ADT_SLAM_RIGHT_T_DEVICE_CAMERA.1,
 };
 
 impl AriaCalibration {
