@@ -19,7 +19,7 @@ pub fn message_type_for_topic(topic: &str) -> Option<&'static str> {
         ["eval", "metrics"] => "egovox.v1.Metrics",
         ["stats", _] => "egovox.v1.NodeStatus",
         ["progress", _] => "egovox.v1.Progress",
-        ["replay", "clock"] => "egovox.v1.ReplayClock",
+        ["replay", "clock"] | ["replay", "clock", _] => "egovox.v1.ReplayClock",
         _ => return None,
     })
 }
@@ -45,6 +45,12 @@ pub const SCENE_MESH: &str = "scene/mesh";
 pub const EVAL_METRICS: &str = "eval/metrics";
 pub const REPLAY_CLOCK: &str = "replay/clock";
 pub const CONTROL_REPLAY: &str = "control/replay";
+
+/// Key suffix of the replay clock a node relays to the nodes downstream of it (a tick goes out
+/// once every input before it is processed and its outputs are published).
+pub fn relayed_clock_topic(node: &str) -> String {
+    format!("{REPLAY_CLOCK}/{node}")
+}
 
 /// Key suffix of a node's progress marks.
 pub fn progress_topic(node: &str) -> String {

@@ -5,6 +5,11 @@
 //! reach the node. Each inbox also follows the replayer's clock: when a tick reaches the front of
 //! the queue, every input before it has been processed, so the inbox publishes the node's
 //! progress mark itself (lockstep pacing needs nothing from the node's code).
+//!
+//! Chains: a node that consumes another node's outputs follows that node's relayed clock
+//! ([`NodeContext::inbox_following`]) instead of the replayer's, and a node with consumers
+//! relays the ticks it reaches ([`Inbox::relay_clock`]). A relayed tick leaves after the outputs
+//! of every input before it, so a downstream progress mark (and end of stream) covers them too.
 
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
@@ -106,10 +111,11 @@ pub struct Inbox<E> {
     subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
     processing_since: Option<Instant>,
     messages: u64,
+    relay: Option<crate::Publisher<v1::ReplayClock>>,
 }
 
 impl<E: Send + 'static> Inbox<E> {
-    pub(crate) async fn new(ctx: NodeContext) -> Result<Self, BusError> {
+    pub(crate) async fn new(ctx: NodeContext, clock_topic: &str) -> Result<Self, BusError> {
         let shared = Arc::new(Shared {
             queue: Mutex::new(VecDeque::new()),
             per_sub: Mutex::new(Vec::new()),
@@ -121,6 +127,7 @@ impl<E: Send + 'static> Inbox<E> {
             subscribers: Vec::new(),
             processing_since: None,
             messages: 0,
+            relay: None,
         };
         // Ticks are never dropped in lockstep; in realtime only the newest one matters.
         let clock_queue = match inbox.ctx.pace() {
@@ -128,15 +135,11 @@ impl<E: Send + 'static> Inbox<E> {
             Pace::Realtime => Queue::LatestWins(1),
         };
         inbox
-            .add_subscription(
-                topics::REPLAY_CLOCK,
-                clock_queue,
-                |_topic, _meta, payload| {
-                    prost::Message::decode(payload)
-                        .map(Item::Tick)
-                        .map_err(|e| e.to_string())
-                },
-            )
+            .add_subscription(clock_topic, clock_queue, |_topic, _meta, payload| {
+                prost::Message::decode(payload)
+                    .map(Item::Tick)
+                    .map_err(|e| e.to_string())
+            })
             .await?;
         Ok(inbox)
     }
@@ -270,6 +273,14 @@ impl<E: Send + 'static> Inbox<E> {
         Ok(())
     }
 
+    /// Relays every tick this inbox reaches on `replay/clock/{node}`, for the nodes that follow
+    /// this one ([`NodeContext::inbox_following`]).
+    pub async fn relay_clock(&mut self) -> Result<(), BusError> {
+        let topic = topics::relayed_clock_topic(self.ctx.name());
+        self.relay = Some(self.ctx.publisher::<v1::ReplayClock>(&topic).await?);
+        Ok(())
+    }
+
     /// Next input in arrival order; `None` once shutdown is requested and the queue is drained.
     /// Calling it again means the previous input is fully processed (its latency is recorded).
     pub async fn next(&mut self) -> Option<Input<E>> {
@@ -290,6 +301,12 @@ impl<E: Send + 'static> Inbox<E> {
                         .await
                     {
                         tracing::warn!(node = %self.ctx.name(), error = %e, "progress not published");
+                    }
+                    if let Some(relay) = &self.relay {
+                        let log = clock.log_time_ns.max(0) as u64;
+                        if let Err(e) = relay.put(&clock, log).await {
+                            tracing::warn!(node = %self.ctx.name(), error = %e, "clock not relayed");
+                        }
                     }
                     if clock.end_of_stream {
                         return Some(Input::EndOfStream(clock));

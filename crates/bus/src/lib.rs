@@ -597,7 +597,19 @@ impl NodeContext {
 
     /// An empty inbox; add subscriptions, then call [`NodeContext::announce`].
     pub async fn inbox<E: Send + 'static>(&self) -> Result<Inbox<E>, BusError> {
-        Inbox::new(self.clone()).await
+        Inbox::new(self.clone(), topics::REPLAY_CLOCK).await
+    }
+
+    /// An empty inbox paced by the clock `upstream` relays (the node whose outputs this one
+    /// consumes), or by the replayer's clock when `upstream` is None.
+    pub async fn inbox_following<E: Send + 'static>(
+        &self,
+        upstream: Option<&str>,
+    ) -> Result<Inbox<E>, BusError> {
+        match upstream {
+            Some(node) => Inbox::new(self.clone(), &topics::relayed_clock_topic(node)).await,
+            None => self.inbox().await,
+        }
     }
 
     /// Counts a decoded-but-invalid message on `topic` and logs why (rate-limited).

@@ -518,6 +518,36 @@ pub struct CpuForward {
     pub times: StageTimes,
 }
 
+/// Inputs removed at inference (the masks of the lifted volume zeroed), for ablations.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct InputAblation {
+    /// Zero the semi-dense point mask.
+    pub no_points: bool,
+    /// Zero the free-space mask.
+    pub no_free_space: bool,
+}
+
+/// Which heads [`CpuEvl::forward_volume`] runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HeadSet {
+    All,
+    /// Centerness, box and class (the detector node).
+    Detection,
+    /// Occupancy only (the occupancy node).
+    Occupancy,
+}
+
+/// The output of [`CpuEvl::lift_volume`].
+#[derive(Debug, Clone)]
+pub struct LiftedVolume {
+    /// `(1, F'+2, D, H, W)`: aggregated features, point mask, free-space mask.
+    pub volume: Tensor,
+    /// `(D, H, W)` valid samples per voxel.
+    pub counts: Tensor,
+    /// Encode, lift and masks times (the rest 0).
+    pub times: StageTimes,
+}
+
 /// Sampling positions of one frame: pixel `(x, y)` per voxel (grid_sample convention, pixel
 /// `i`'s centre at `i`) and the projection validity (0 or 1).
 struct FrameSamples {
@@ -681,6 +711,30 @@ impl CpuEvl {
 
     /// Loads parameters saved by [`Self::save`]: every key must be present with its shape and
     /// no other key may exist; nothing is changed unless the whole file matches.
+    /// Sets the decoding's detection threshold (the config's `decoding.det_thresh`).
+    pub fn set_det_thresh(&mut self, t: f32) {
+        self.decode_cfg.det_thresh = t;
+        self.cfg.decoding.det_thresh = f64::from(t);
+    }
+
+    /// The model of a config file with the weights of a safetensors file (strict: a missing or
+    /// mismatched weight is an error naming the first bad key).
+    pub fn from_files(config: &Path, weights: &Path) -> Result<Self, CpuEvlError> {
+        let cfg = EvlConfig::load(config).map_err(|e| CpuEvlError::Config {
+            name: config.display().to_string(),
+            what: e.to_string(),
+        })?;
+        if !weights.exists() {
+            return Err(CpuEvlError::Io {
+                path: weights.to_path_buf(),
+                source: candle_core::Error::Msg("no such file".into()),
+            });
+        }
+        let model = Self::new(&cfg, 0)?;
+        model.load(weights)?;
+        Ok(model)
+    }
+
     pub fn load(&self, path: impl AsRef<Path>) -> Result<(), CpuEvlError> {
         let path = path.as_ref();
         let file = candle_core::safetensors::load(path, &Device::Cpu).map_err(|source| {
@@ -743,6 +797,37 @@ impl CpuEvl {
 
     /// Runs the encoder, lifting, masks, 3D net and heads on a snippet lifted into `grid`.
     pub fn forward(&self, snippet: &Snippet, grid: &VoxelGrid) -> Result<CpuForward, CpuEvlError> {
+        self.forward_ablated(snippet, grid, InputAblation::default())
+    }
+
+    /// [`Self::forward`] with inputs removed (the masks zeroed) as `ablation` says.
+    pub fn forward_ablated(
+        &self,
+        snippet: &Snippet,
+        grid: &VoxelGrid,
+        ablation: InputAblation,
+    ) -> Result<CpuForward, CpuEvlError> {
+        let lifted = self.lift_volume(snippet, grid, ablation)?;
+        let (heads, net3d, heads_s) = self.forward_volume(&lifted.volume, HeadSet::All)?;
+        let mut times = lifted.times;
+        times.net3d = net3d;
+        times.heads = heads_s;
+        Ok(CpuForward {
+            volume: lifted.volume,
+            counts: lifted.counts,
+            heads,
+            times,
+        })
+    }
+
+    /// The first half of the model, what the lifter node runs: encoder, lifting and masks.
+    /// Returns the `(1, F'+2, D, H, W)` volume the 3D net takes.
+    pub fn lift_volume(
+        &self,
+        snippet: &Snippet,
+        grid: &VoxelGrid,
+        ablation: InputAblation,
+    ) -> Result<LiftedVolume, CpuEvlError> {
         let mut times = StageTimes::default();
         if grid.dims_dhw != self.cfg.lifter.voxel_size_dhw {
             return Err(CpuEvlError::Input(format!(
@@ -769,17 +854,26 @@ impl CpuEvl {
         let ts_world_cam = snippet
             .ts_world_rgb_camera()
             .ok_or_else(|| CpuEvlError::Input("the snippet has no RGB calibration".into()))?;
+        let [nd, nh, nw] = grid.dims_dhw;
+        let nvox = nd * nh * nw;
         let (point_mask, free_mask) = rayon::join(
             || {
-                self.lifter
-                    .point_mask(&snippet.points_world, &t_voxel_world)
+                if ablation.no_points {
+                    vec![0f32; nvox]
+                } else {
+                    self.lifter
+                        .point_mask(&snippet.points_world, &t_voxel_world)
+                }
             },
             || {
-                self.lifter
-                    .free_mask(&snippet.points_world, &ts_world_cam, &t_voxel_world)
+                if ablation.no_free_space {
+                    vec![0f32; nvox]
+                } else {
+                    self.lifter
+                        .free_mask(&snippet.points_world, &ts_world_cam, &t_voxel_world)
+                }
             },
         );
-        let [nd, nh, nw] = grid.dims_dhw;
         let dev = Device::Cpu;
         let masks = Tensor::cat(
             &[
@@ -790,19 +884,78 @@ impl CpuEvl {
         )?;
         let volume = Tensor::cat(&[&agg, &masks], 0)?.unsqueeze(0)?;
         times.masks = t0.elapsed().as_secs_f64();
-
-        let t0 = Instant::now();
-        let feat = self.net.forward(&volume)?;
-        times.net3d = t0.elapsed().as_secs_f64();
-
-        let t0 = Instant::now();
-        let heads = self.heads(&feat)?;
-        times.heads = t0.elapsed().as_secs_f64();
-        Ok(CpuForward {
+        Ok(LiftedVolume {
             volume,
             counts,
-            heads,
             times,
+        })
+    }
+
+    /// Channels of the lifted volume: the aggregated features and the two masks.
+    pub fn volume_channels(&self) -> usize {
+        self.cfg.neck_input_dim()
+    }
+
+    /// The second half of the model: the 3D net and the heads `which` asks for on a
+    /// `(1, F'+2, D, H, W)` volume. Heads not asked for are empty tensors in the output.
+    /// Returns the heads and the 3D-net and heads times (s).
+    pub fn forward_volume(
+        &self,
+        volume: &Tensor,
+        which: HeadSet,
+    ) -> Result<(HeadsOutput, f64, f64), CpuEvlError> {
+        let want = (self.volume_channels(), self.cfg.lifter.voxel_size_dhw);
+        let got = volume.dims();
+        if got.len() != 5 || got[0] != 1 || got[1] != want.0 || [got[2], got[3], got[4]] != want.1 {
+            return Err(CpuEvlError::Input(format!(
+                "the volume is {got:?}, the model takes [1, {}, {}, {}, {}]",
+                want.0, want.1[0], want.1[1], want.1[2]
+            )));
+        }
+        let t0 = Instant::now();
+        let feat = self.net.forward(volume)?;
+        let net3d = t0.elapsed().as_secs_f64();
+        let t0 = Instant::now();
+        let heads = match which {
+            HeadSet::All => self.heads(&feat)?,
+            HeadSet::Detection => self.heads_subset(&feat, false)?,
+            HeadSet::Occupancy => self.heads_subset(&feat, true)?,
+        };
+        Ok((heads, net3d, t0.elapsed().as_secs_f64()))
+    }
+
+    /// Only the occupancy head (`occupancy`) or only the three box heads.
+    fn heads_subset(&self, feat: &Tensor, occupancy: bool) -> Result<HeadsOutput, CpuEvlError> {
+        let empty = || Tensor::zeros(0, DType::F32, &Device::Cpu);
+        let run = |h: &CpuHead| -> Result<Tensor, CpuEvlError> {
+            let y = h.conv1.forward(feat)?;
+            Ok(h.conv2.forward(&h.norm1.forward(&y)?.relu()?)?)
+        };
+        if occupancy {
+            let occ_logits = run(&self.occ_head)?;
+            return Ok(HeadsOutput {
+                occ_pr: candle_nn::ops::sigmoid(&occ_logits)?,
+                occ_logits,
+                cent_pr: empty()?,
+                bbox_pr: empty()?,
+                clas_pr: empty()?,
+                cent_logits: empty()?,
+                bbox_logits: empty()?,
+                clas_logits: empty()?,
+            });
+        }
+        let cent_logits = run(&self.cent_head)?;
+        let bbox_logits = run(&self.bbox_head)?;
+        let clas_logits = run(&self.clas_head)?;
+        Ok(HeadsOutput {
+            occ_pr: empty()?,
+            occ_logits: empty()?,
+            cent_pr: candle_nn::ops::sigmoid(&cent_logits)?,
+            bbox_pr: activate_bbox(&bbox_logits, &self.act)?,
+            clas_pr: candle_nn::ops::softmax(&clas_logits, 1)?,
+            cent_logits,
+            bbox_logits,
+            clas_logits,
         })
     }
 

@@ -79,10 +79,120 @@ pub enum NodeCommand {
     Replayer(ReplayArgs),
     /// The recorder node.
     Recorder(RecordArgs),
+    /// The lifter node: camera frames and points -> lifted volumes (every --stride).
+    Lifter(LifterArgs),
+    /// The detector node: lifted volumes -> world boxes on pred/obbs.
+    Detector(DetectorArgs),
+    /// The occupancy node: lifted volumes -> local occupancy on pred/occupancy.
+    Occupancy(OccupancyArgs),
     /// The tracker node: pred/obbs -> scene/obbs (and its queryable).
     Tracker(TrackerArgs),
     /// The fuser node: pred/occupancy or gt/depth/{stream} -> scene/mesh (and its queryable).
     Fuser(FuserArgs),
+}
+
+/// The EVL model a node runs.
+#[derive(Args, Debug, Clone)]
+pub struct ModelArgs {
+    /// Model config (default crates/evl/configs/cpu.json).
+    #[arg(long)]
+    pub model_config: Option<PathBuf>,
+    /// Model weights, safetensors (default models/evl-cpu.safetensors).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+}
+
+/// `rel` under the working directory when it exists there, else under the source tree.
+fn shipped(rel: &str) -> PathBuf {
+    let here = PathBuf::from(rel);
+    if here.exists() {
+        return here;
+    }
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../..")
+        .join(rel)
+}
+
+impl ModelArgs {
+    pub fn config_path(&self) -> PathBuf {
+        self.model_config
+            .clone()
+            .unwrap_or_else(|| shipped("crates/evl/configs/cpu.json"))
+    }
+    pub fn weights_path(&self) -> PathBuf {
+        self.weights
+            .clone()
+            .unwrap_or_else(|| shipped("models/evl-cpu.safetensors"))
+    }
+}
+
+/// Flags of `node lifter`.
+#[derive(Args, Debug)]
+pub struct LifterArgs {
+    #[command(flatten)]
+    pub model: ModelArgs,
+    /// Seconds of RGB capture time between lifted volumes.
+    #[arg(long, default_value_t = 0.5)]
+    pub stride: f64,
+    /// Frames per snippet.
+    #[arg(long, default_value_t = 10)]
+    pub frames: usize,
+    /// zstd-compress the published volumes.
+    #[arg(long)]
+    pub compress: bool,
+    /// Zero the point mask (ablation).
+    #[arg(long)]
+    pub no_points: bool,
+    /// Zero the free-space mask (ablation).
+    #[arg(long)]
+    pub no_free_space: bool,
+    #[arg(long)]
+    pub stop_on_eos: bool,
+    #[arg(long, default_value = "lockstep")]
+    pub pace: Pace,
+    #[arg(long, default_value = "lifter")]
+    pub name: String,
+    #[command(flatten)]
+    pub bus: BusArgs,
+}
+
+/// Flags of `node detector`.
+#[derive(Args, Debug)]
+pub struct DetectorArgs {
+    #[command(flatten)]
+    pub model: ModelArgs,
+    /// Detection threshold (default: the model config's).
+    #[arg(long)]
+    pub det_thresh: Option<f32>,
+    /// Node whose relayed clock paces this one.
+    #[arg(long, default_value = "lifter")]
+    pub follow: String,
+    #[arg(long)]
+    pub stop_on_eos: bool,
+    #[arg(long, default_value = "lockstep")]
+    pub pace: Pace,
+    #[arg(long, default_value = "detector")]
+    pub name: String,
+    #[command(flatten)]
+    pub bus: BusArgs,
+}
+
+/// Flags of `node occupancy`.
+#[derive(Args, Debug)]
+pub struct OccupancyArgs {
+    #[command(flatten)]
+    pub model: ModelArgs,
+    /// Node whose relayed clock paces this one.
+    #[arg(long, default_value = "lifter")]
+    pub follow: String,
+    #[arg(long)]
+    pub stop_on_eos: bool,
+    #[arg(long, default_value = "lockstep")]
+    pub pace: Pace,
+    #[arg(long, default_value = "occupancy")]
+    pub name: String,
+    #[command(flatten)]
+    pub bus: BusArgs,
 }
 
 /// Flags of `node tracker`.
@@ -99,6 +209,9 @@ pub struct TrackerArgs {
     /// Write the final scene in efm3d's OBB CSV format here.
     #[arg(long)]
     pub out_csv: Option<PathBuf>,
+    /// Node whose relayed clock paces this one (e.g. detector); default the replayer's clock.
+    #[arg(long)]
+    pub follow: Option<String>,
     /// Finish when the replayer reaches the end of its stream.
     #[arg(long)]
     pub stop_on_eos: bool,
@@ -139,6 +252,9 @@ pub struct FuserArgs {
     /// Write the final mesh as binary PLY here.
     #[arg(long)]
     pub out_ply: Option<PathBuf>,
+    /// Node whose relayed clock paces this one (e.g. occupancy); default the replayer's clock.
+    #[arg(long)]
+    pub follow: Option<String>,
     #[arg(long)]
     pub stop_on_eos: bool,
     #[arg(long, default_value = "lockstep")]
@@ -329,9 +445,18 @@ pub struct PipelineArgs {
     /// Do not record the run.
     #[arg(long)]
     pub no_record: bool,
-    /// What the fuser fuses into DIR/mesh.ply: the recording's GT depth (TSDF), or nothing.
-    #[arg(long, value_enum, default_value = "gt-depth")]
+    /// What the fuser fuses into DIR/mesh.ply: the model's occupancy, the recording's GT depth
+    /// (TSDF), or nothing.
+    #[arg(long, value_enum, default_value = "occupancy")]
     pub surface: SurfaceArg,
+    /// Run without the model (no lifter, detector, occupancy or tracker).
+    #[arg(long)]
+    pub no_model: bool,
+    #[command(flatten)]
+    pub model: ModelArgs,
+    /// Seconds of RGB capture time between snippets.
+    #[arg(long, default_value_t = 0.5)]
+    pub stride: f64,
     #[command(flatten)]
     pub bus: BusArgs,
 }
@@ -339,6 +464,8 @@ pub struct PipelineArgs {
 /// Surface source of the pipeline's fuser.
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SurfaceArg {
+    /// Occupancy fusion of the occupancy node's local volumes (pred/occupancy).
+    Occupancy,
     /// TSDF fusion of `gt/depth/rgb` (the paper's GT-depth surface baseline).
     GtDepth,
     /// No fuser.

@@ -1,13 +1,20 @@
 //! `egovox run` and `egovox demo`: the pipeline's nodes in one process on one zenoh session.
 //!
-//! For now the pipeline is replayer -> recorder; the model, tracker, fuser and evaluator nodes
-//! join it as they are built. `demo` adds a live progress line and a final summary.
+//! The graph: replayer -> lifter -> detector -> tracker, lifter -> occupancy -> fuser (or the
+//! fuser on the recording's GT depth), and the recorder on the data topics. In lockstep each
+//! node follows the clock its upstream relays, and the replayer is paced by the recorder, the
+//! tracker and the fuser (the ends of the chains). `demo` adds a live progress line (replay
+//! position, snippets, boxes of the last snippet, tracked boxes) and a final summary; with
+//! `--out DIR` it writes DIR/scene_obbs.csv (efm3d format) and DIR/mesh.ply.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use std::sync::{Arc, Mutex};
+
 use anyhow::{Context, bail};
 use egovox_bus::{Bus, NodeContext, ShutdownToken};
+use egovox_proto::{topics, v1};
 use egovox_recording::RecordingReader;
 use egovox_replayer::{ReplayHandle, ReplayerConfig};
 
@@ -45,16 +52,101 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
         None
     } else {
         let ctx = NodeContext::new(&bus, "recorder", args.pace, shutdown.clone()).await?;
+        // The replayed topics only: the recorder follows the replayer's clock, so outputs of
+        // nodes further down the chains could still be in flight when it closes the file.
         let cfg = egovox_recorder::RecorderConfig {
             out: out_file.clone(),
             stop_on_eos: true,
+            topics: vec!["sensor/**".into(), "gt/**".into()],
             ..Default::default()
         };
         sinks.push("recorder".to_string());
         Some(tokio::spawn(egovox_recorder::run(ctx, cfg)))
     };
 
+    let with_model = !args.no_model;
+    if args.surface == SurfaceArg::Occupancy && !with_model {
+        bail!(
+            "--surface occupancy needs the model (drop --no-model or pick --surface gt-depth|none)"
+        );
+    }
+    let (model_config, weights) = (args.model.config_path(), args.model.weights_path());
+    if with_model {
+        // Fail before anything starts: a missing or mismatched weight file names the first bad key.
+        egovox_evl::cpu::CpuEvl::from_files(&model_config, &weights).with_context(|| {
+            format!(
+                "model {} with {}",
+                model_config.display(),
+                weights.display()
+            )
+        })?;
+    }
+    let mut model_nodes = Vec::new();
+    let mut tracker = None;
+    if with_model {
+        let ctx = NodeContext::new(&bus, "lifter", args.pace, shutdown.clone()).await?;
+        let mut cfg = egovox_lifter::LifterNodeConfig::new(model_config.clone(), weights.clone());
+        cfg.stride_ns = (args.stride * 1e9).round() as i64;
+        cfg.stop_on_eos = true;
+        model_nodes.push(tokio::spawn(async move {
+            let s = egovox_lifter::run(ctx, cfg).await?;
+            anyhow::Ok(format!(
+                "lifter: {} frames, {} point messages, {} rejected; {} volumes, {:.0} ms each",
+                s.frames,
+                s.point_messages,
+                s.rejected,
+                s.volumes,
+                1e3 * s.lift_s / s.volumes.max(1) as f64
+            ))
+        }));
+        let ctx = NodeContext::new(&bus, "detector", args.pace, shutdown.clone()).await?;
+        let mut cfg =
+            egovox_detector::DetectorNodeConfig::new(model_config.clone(), weights.clone());
+        cfg.stop_on_eos = true;
+        model_nodes.push(tokio::spawn(async move {
+            let s = egovox_detector::run(ctx, cfg).await?;
+            anyhow::Ok(format!(
+                "detector: {} snippets, {} boxes, {} rejected; {:.0} ms each",
+                s.volumes,
+                s.boxes,
+                s.rejected,
+                1e3 * s.compute_s / s.volumes.max(1) as f64
+            ))
+        }));
+        let ctx = NodeContext::new(&bus, "tracker", args.pace, shutdown.clone()).await?;
+        let cfg = egovox_tracker::TrackerNodeConfig {
+            stop_on_eos: true,
+            upstream: Some("detector".into()),
+            ..Default::default()
+        };
+        sinks.push("tracker".to_string());
+        tracker = Some(tokio::spawn(egovox_tracker::run(ctx, cfg)));
+    }
     let fuser = match args.surface {
+        SurfaceArg::Occupancy => {
+            let ctx = NodeContext::new(&bus, "occupancy", args.pace, shutdown.clone()).await?;
+            let mut cfg =
+                egovox_occupancy::OccupancyNodeConfig::new(model_config.clone(), weights.clone());
+            cfg.stop_on_eos = true;
+            model_nodes.push(tokio::spawn(async move {
+                let s = egovox_occupancy::run(ctx, cfg).await?;
+                anyhow::Ok(format!(
+                    "occupancy: {} volumes, {} rejected; {:.0} ms each",
+                    s.volumes,
+                    s.rejected,
+                    1e3 * s.compute_s / s.volumes.max(1) as f64
+                ))
+            }));
+            let ctx = NodeContext::new(&bus, "fuser", args.pace, shutdown.clone()).await?;
+            let cfg = egovox_fuser::FuserConfig {
+                source: egovox_fuser::SurfaceSource::Occupancy,
+                stop_on_eos: true,
+                upstream: Some("occupancy".into()),
+                ..Default::default()
+            };
+            sinks.push("fuser".to_string());
+            Some(tokio::spawn(egovox_fuser::run(ctx, cfg)))
+        }
         SurfaceArg::GtDepth => {
             let ctx = NodeContext::new(&bus, "fuser", args.pace, shutdown.clone()).await?;
             let cfg = egovox_fuser::FuserConfig {
@@ -67,6 +159,7 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
         }
         SurfaceArg::None => None,
     };
+    let live = LiveCounts::subscribe(&bus).await?;
 
     let handle = ReplayHandle::default();
     let replay_cfg = ReplayerConfig {
@@ -94,9 +187,10 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
         }
         let s = handle.status();
         let line = format!(
-            "t={:.1}s lateness p99 {:.1} ms",
+            "t={:.1}s lateness p99 {:.1} ms{}",
             s.position_ns.saturating_sub(s.start_ns) as f64 / 1e9,
-            s.lateness_ms[1]
+            s.lateness_ms[1],
+            live.line()
         );
         match &bar {
             Some(bar) => {
@@ -123,6 +217,14 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
     }
     let record = match recorder {
         Some(r) => Some(r.await.context("recorder task")??),
+        None => None,
+    };
+    let mut node_lines = Vec::new();
+    for n in model_nodes {
+        node_lines.push(n.await.context("model node task")??);
+    }
+    let scene = match tracker {
+        Some(t) => Some(t.await.context("tracker task")??),
         None => None,
     };
     let surface = match fuser {
@@ -174,13 +276,42 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
             bail!("recorded file {} is incomplete", r.path.display());
         }
     }
+    for l in &node_lines {
+        println!("  {l}");
+    }
+    let per_snippet = live.per_snippet();
+    if !per_snippet.is_empty() {
+        let shown: Vec<String> = per_snippet.iter().map(|n| n.to_string()).collect();
+        println!("  detections per snippet: {}", shown.join(" "));
+    }
+    if let Some(t) = &scene {
+        let path = args.out.join("scene_obbs.csv");
+        crate::write_scene_csv(&path, &t.scene)?;
+        let mut per_class: std::collections::BTreeMap<&str, usize> = Default::default();
+        for b in &t.scene.boxes {
+            *per_class.entry(b.class_name.as_str()).or_default() += 1;
+        }
+        let classes: Vec<String> = per_class.iter().map(|(c, n)| format!("{c} {n}")).collect();
+        println!(
+            "  scene (tracker): {} updates, {} detections; {} tracked boxes ({}); written to {}",
+            t.updates,
+            t.detections,
+            t.scene.boxes.len(),
+            classes.join(", "),
+            path.display()
+        );
+    }
     if let Some(f) = &surface {
         let path = args.out.join("mesh.ply");
         f.mesh
             .write_ply(&path, egovox_scene::PlyFormat::Binary)
             .with_context(|| format!("cannot write {}", path.display()))?;
         println!(
-            "  surface (GT-depth TSDF): {} depth frames fused, {} rejected; mesh {} vertices, {} triangles, {:.1} m^2; grid {:.1} MB; written to {}",
+            "  surface ({}): {} inputs fused, {} rejected; mesh {} vertices, {} triangles, {:.1} m^2; grid {:.1} MB; written to {}",
+            match args.surface {
+                SurfaceArg::Occupancy => "occupancy fusion",
+                _ => "GT-depth TSDF",
+            },
             f.fused,
             f.rejected,
             f.mesh.vertices.len(),
@@ -203,4 +334,66 @@ fn progress_bar(recording: &Path) -> indicatif::ProgressBar {
     bar.set_style(style);
     bar.set_prefix(recording.display().to_string());
     bar
+}
+
+/// What the progress line shows of the model's outputs, fed by subscriptions of its own.
+#[derive(Default)]
+struct LiveState {
+    /// Boxes of every `pred/obbs` message so far.
+    per_snippet: Vec<usize>,
+    tracked: usize,
+}
+
+struct LiveCounts {
+    state: Arc<Mutex<LiveState>>,
+    _subs: Vec<zenoh::pubsub::Subscriber<()>>,
+}
+
+impl LiveCounts {
+    async fn subscribe(bus: &Bus) -> anyhow::Result<Self> {
+        let state: Arc<Mutex<LiveState>> = Arc::default();
+        let mut subs = Vec::new();
+        for (topic, tracked) in [(topics::PRED_OBBS, false), (topics::SCENE_OBBS, true)] {
+            let st = state.clone();
+            let sub = bus
+                .session()
+                .declare_subscriber(bus.key(topic))
+                .callback(move |sample| {
+                    let bytes = sample.payload().to_bytes();
+                    let Ok(m) = egovox_bus::decode::<v1::Boxes>(topic, &bytes) else {
+                        return;
+                    };
+                    let mut s = st.lock().unwrap_or_else(|e| e.into_inner());
+                    if tracked {
+                        s.tracked = m.boxes.len();
+                    } else {
+                        s.per_snippet.push(m.boxes.len());
+                    }
+                })
+                .await
+                .map_err(|e| anyhow::anyhow!("subscribing to {topic}: {e}"))?;
+            subs.push(sub);
+        }
+        Ok(Self { state, _subs: subs })
+    }
+
+    fn line(&self) -> String {
+        let s = self.state.lock().unwrap_or_else(|e| e.into_inner());
+        match s.per_snippet.last() {
+            Some(last) => format!(
+                " | snippets {} boxes {last} tracked {}",
+                s.per_snippet.len(),
+                s.tracked
+            ),
+            None => String::new(),
+        }
+    }
+
+    fn per_snippet(&self) -> Vec<usize> {
+        self.state
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .per_snippet
+            .clone()
+    }
 }

@@ -5,6 +5,10 @@
 //! * `egovox eval mesh --pred P.ply --gt G.ply [--samples N] [--seed S] [--json]`: accuracy,
 //!   completeness, precision/recall at 5 cm and 1 cm and F-score of two meshes (metres).
 //!
+//! * `egovox eval snippets --config C --model M --data DIR [--count N] [--per-scene K]
+//!   [--no-points] [--no-free-space] [--json]`: snippet-level detection mAP of a cpu EVL model
+//!   on the `scene_*` folders of DIR (e.g. `egovox sim --split val`).
+//!
 //! `--json` prints one line of stable JSON; without it, a table.
 
 use std::path::PathBuf;
@@ -55,11 +59,108 @@ pub enum EvalCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Snippet-level detection mAP of a cpu EVL model on scene folders.
+    Snippets {
+        /// Model config (e.g. crates/evl/configs/cpu.json).
+        #[arg(long)]
+        config: PathBuf,
+        /// Model weights (safetensors).
+        #[arg(long)]
+        model: PathBuf,
+        /// Folder whose `scene_*` sub-folders are evaluated (e.g. `egovox sim --split val`).
+        #[arg(long)]
+        data: PathBuf,
+        /// Evaluate only the first N scenes (name order).
+        #[arg(long)]
+        count: Option<usize>,
+        /// Snippets per scene, evenly spaced.
+        #[arg(long, default_value_t = 10)]
+        per_scene: usize,
+        /// Zero the semi-dense point mask (input ablation).
+        #[arg(long)]
+        no_points: bool,
+        /// Zero the free-space mask (input ablation).
+        #[arg(long)]
+        no_free_space: bool,
+        /// Print one line of JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// Runs `egovox eval snippets`.
+#[allow(clippy::too_many_arguments)]
+fn eval_snippets(
+    config: &std::path::Path,
+    model: &std::path::Path,
+    data: &std::path::Path,
+    count: Option<usize>,
+    per_scene: usize,
+    no_points: bool,
+    no_free_space: bool,
+    json: bool,
+) -> anyhow::Result<()> {
+    use egovox_evl::cpu::{CpuEvl, InputAblation};
+    use egovox_evl::eval::{SnippetEvalConfig, evaluate_snippets};
+    let cfg = egovox_evl::config::EvlConfig::load(config)
+        .with_context(|| format!("loading the model config {}", config.display()))?;
+    let net = CpuEvl::new(&cfg, 0).context("building the model")?;
+    net.load(model)
+        .with_context(|| format!("loading the weights {}", model.display()))?;
+    let mut scenes = egovox_evl::train::TrainingData::open(data)
+        .with_context(|| format!("opening the scenes in {}", data.display()))?
+        .scenes;
+    if let Some(n) = count {
+        scenes.truncate(n);
+    }
+    let ecfg = SnippetEvalConfig {
+        snippets_per_scene: per_scene,
+        ablation: InputAblation {
+            no_points,
+            no_free_space,
+        },
+        ..SnippetEvalConfig::default()
+    };
+    let r = evaluate_snippets(&net, &scenes, &ecfg).context("evaluating snippets")?;
+    let summary = egovox_metrics::DetectionSummary::new(&r.metrics, &egovox_metrics::ASE_CLASSES);
+    if json {
+        println!("{}", summary.to_json());
+    } else {
+        print!("{}", summary.to_table());
+        println!(
+            "scenes {}, snippets {}, GT boxes {}, detections {}, forward {:.0} ms per snippet",
+            scenes.len(),
+            r.snippets,
+            r.num_gt,
+            r.num_detections,
+            1e3 * r.mean_forward_s
+        );
+    }
+    Ok(())
 }
 
 /// Runs `egovox eval`.
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     match args.what {
+        EvalCommand::Snippets {
+            config,
+            model,
+            data,
+            count,
+            per_scene,
+            no_points,
+            no_free_space,
+            json,
+        } => eval_snippets(
+            &config,
+            &model,
+            &data,
+            count,
+            per_scene,
+            no_points,
+            no_free_space,
+            json,
+        )?,
         EvalCommand::Obbs { pred, gt, json } => {
             let r = evaluate_obb_files(&pred, &gt, &DetectionEvalConfig::default()).with_context(
                 || format!("evaluating {} against {}", pred.display(), gt.display()),

@@ -184,6 +184,77 @@ async fn run_node(node: NodeCommand) -> anyhow::Result<()> {
             );
             close(bus).await;
         }
+        NodeCommand::Lifter(a) => {
+            let bus = Bus::open(&a.bus.to_config()).await?;
+            let ctx = NodeContext::new(&bus, &a.name, a.pace, shutdown).await?;
+            let mut cfg =
+                egovox_lifter::LifterNodeConfig::new(a.model.config_path(), a.model.weights_path());
+            if !(a.stride.is_finite() && a.stride > 0.0) {
+                anyhow::bail!("--stride must be positive seconds, got {}", a.stride);
+            }
+            cfg.stride_ns = (a.stride * 1e9).round() as i64;
+            cfg.t_frames = a.frames;
+            cfg.compress = a.compress;
+            cfg.ablation = egovox_evl::cpu::InputAblation {
+                no_points: a.no_points,
+                no_free_space: a.no_free_space,
+            };
+            cfg.stop_on_eos = a.stop_on_eos;
+            let s = egovox_lifter::run(ctx, cfg)
+                .await
+                .context("lifter failed")?;
+            eprintln!(
+                "lifter: {} frames, {} point messages, {} rejected; {} volumes ({:.0} ms each)",
+                s.frames,
+                s.point_messages,
+                s.rejected,
+                s.volumes,
+                1e3 * s.lift_s / s.volumes.max(1) as f64
+            );
+            close(bus).await;
+        }
+        NodeCommand::Detector(a) => {
+            let bus = Bus::open(&a.bus.to_config()).await?;
+            let ctx = NodeContext::new(&bus, &a.name, a.pace, shutdown).await?;
+            let mut cfg = egovox_detector::DetectorNodeConfig::new(
+                a.model.config_path(),
+                a.model.weights_path(),
+            );
+            cfg.det_thresh = a.det_thresh;
+            cfg.upstream = Some(a.follow.clone());
+            cfg.stop_on_eos = a.stop_on_eos;
+            let s = egovox_detector::run(ctx, cfg)
+                .await
+                .context("detector failed")?;
+            eprintln!(
+                "detector: {} snippets, {} boxes, {} rejected ({:.0} ms each)",
+                s.volumes,
+                s.boxes,
+                s.rejected,
+                1e3 * s.compute_s / s.volumes.max(1) as f64
+            );
+            close(bus).await;
+        }
+        NodeCommand::Occupancy(a) => {
+            let bus = Bus::open(&a.bus.to_config()).await?;
+            let ctx = NodeContext::new(&bus, &a.name, a.pace, shutdown).await?;
+            let mut cfg = egovox_occupancy::OccupancyNodeConfig::new(
+                a.model.config_path(),
+                a.model.weights_path(),
+            );
+            cfg.upstream = Some(a.follow.clone());
+            cfg.stop_on_eos = a.stop_on_eos;
+            let s = egovox_occupancy::run(ctx, cfg)
+                .await
+                .context("occupancy node failed")?;
+            eprintln!(
+                "occupancy: {} volumes, {} rejected ({:.0} ms each)",
+                s.volumes,
+                s.rejected,
+                1e3 * s.compute_s / s.volumes.max(1) as f64
+            );
+            close(bus).await;
+        }
         NodeCommand::Tracker(a) => {
             let bus = Bus::open(&a.bus.to_config()).await?;
             let ctx = NodeContext::new(&bus, &a.name, a.pace, shutdown).await?;
@@ -196,6 +267,7 @@ async fn run_node(node: NodeCommand) -> anyhow::Result<()> {
                 state: a.state.clone(),
                 snapshot_every: a.snapshot_every,
                 stop_on_eos: a.stop_on_eos,
+                upstream: a.follow.clone(),
             };
             let s = egovox_tracker::run(ctx, cfg)
                 .await
@@ -233,6 +305,7 @@ async fn run_node(node: NodeCommand) -> anyhow::Result<()> {
                 },
                 mesh_every: a.mesh_every,
                 stop_on_eos: a.stop_on_eos,
+                upstream: a.follow.clone(),
             };
             let s = egovox_fuser::run(ctx, cfg).await.context("fuser failed")?;
             if let Some(path) = &a.out_ply {

@@ -12,7 +12,9 @@ use std::path::PathBuf;
 use anyhow::{Context, bail};
 use egovox_evl::config::EvlConfig;
 use egovox_evl::cpu::CpuEvl;
-use egovox_evl::train::{CheckpointPaths, TrainConfig, Trainer, TrainingData, set_num_threads};
+use egovox_evl::train::{
+    CheckpointPaths, LossConfig, TrainConfig, Trainer, TrainingData, set_num_threads,
+};
 
 /// Flags of `egovox train`.
 #[derive(clap::Args, Debug)]
@@ -53,6 +55,10 @@ pub struct TrainArgs {
     /// Train without photometric and world-motion augmentation.
     #[arg(long)]
     pub no_augment: bool,
+    /// Loss weights and normalisation (JSON, e.g. crates/evl/configs/loss-cpu.json); the
+    /// released EVL losses when absent.
+    #[arg(long)]
+    pub loss: Option<PathBuf>,
 }
 
 /// Runs `egovox train`.
@@ -66,7 +72,14 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let cfg = EvlConfig::load(&args.config)
         .with_context(|| format!("loading the model config {}", args.config.display()))?;
     let model = CpuEvl::new(&cfg, args.seed).context("building the model")?;
+    let loss = match &args.loss {
+        Some(p) => LossConfig::load(p)
+            .map_err(anyhow::Error::msg)
+            .context("--loss")?,
+        None => LossConfig::default(),
+    };
     let tc = TrainConfig {
+        loss,
         steps: args.steps,
         base_lr: args.lr,
         warmup_steps: args.warmup,

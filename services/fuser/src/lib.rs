@@ -48,6 +48,8 @@ pub struct FuserConfig {
     pub mesh_every: u64,
     /// Return at the end of the replayed stream.
     pub stop_on_eos: bool,
+    /// The node whose relayed clock paces this one (the occupancy node), or the replayer's.
+    pub upstream: Option<String>,
 }
 
 impl Default for FuserConfig {
@@ -59,6 +61,7 @@ impl Default for FuserConfig {
             tsdf: TsdfConfig::default(),
             mesh_every: 10,
             stop_on_eos: false,
+            upstream: None,
         }
     }
 }
@@ -191,7 +194,7 @@ pub async fn run(ctx: NodeContext, cfg: FuserConfig) -> anyhow::Result<FuserSumm
         })
         .await?;
 
-    let mut inbox = ctx.inbox::<In>().await?;
+    let mut inbox = ctx.inbox_following::<In>(cfg.upstream.as_deref()).await?;
     let input_topic = match cfg.source {
         SurfaceSource::Occupancy => {
             inbox.subscribe(topics::PRED_OCCUPANCY, In::Volume).await?;

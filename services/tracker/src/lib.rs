@@ -26,6 +26,8 @@ pub struct TrackerNodeConfig {
     pub snapshot_every: u64,
     /// Return at the end of the replayed stream (otherwise run until shutdown).
     pub stop_on_eos: bool,
+    /// The node whose relayed clock paces this one (the detector), or the replayer's clock.
+    pub upstream: Option<String>,
 }
 
 impl Default for TrackerNodeConfig {
@@ -35,6 +37,7 @@ impl Default for TrackerNodeConfig {
             state: None,
             snapshot_every: 10,
             stop_on_eos: false,
+            upstream: None,
         }
     }
 }
@@ -146,7 +149,9 @@ pub async fn run(ctx: NodeContext, cfg: TrackerNodeConfig) -> anyhow::Result<Tra
         .await?;
     summary.scene = initial;
 
-    let mut inbox = ctx.inbox::<v1::Boxes>().await?;
+    let mut inbox = ctx
+        .inbox_following::<v1::Boxes>(cfg.upstream.as_deref())
+        .await?;
     inbox.subscribe(topics::PRED_OBBS, |m| m).await?;
     ctx.announce().await?;
 

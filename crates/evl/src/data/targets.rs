@@ -470,6 +470,17 @@ impl TargetBuilder {
     }
 }
 
+/// The snippet's visible GT boxes in the voxel frame of `grid` (also those centred outside it),
+/// yaw representatives by [`YawConvention::QuarterTurn`].
+pub fn voxel_boxes_of(snippet: &Snippet, grid: &VoxelGrid) -> Vec<VoxelBox> {
+    voxel_boxes(
+        snippet,
+        grid,
+        &grid.t_world_voxel.inverse(),
+        YawConvention::QuarterTurn,
+    )
+}
+
 fn voxel_boxes(
     snippet: &Snippet,
     grid: &VoxelGrid,

@@ -3,7 +3,8 @@
 //! Inputs: [`HeadsOutput`] (batch 1, `B,C,D,H,W`) and [`Targets`] (no batch dimension). Output:
 //! the weighted total (a scalar tensor to backpropagate) and every term as f32. Terms (released
 //! EVL, REFERENCE section 4): centerness sigmoid focal loss (alpha 0.25, gamma 2, soft targets,
-//! mean over all voxels), class focal loss on the softmax (mean over box voxels), occupancy L2
+//! mean over all voxels as released, or summed and divided by the number of box centres as
+//! CenterNet does, [`CenternessNorm`]), class focal loss on the softmax (mean over box voxels), occupancy L2
 //! on the sigmoid (or focal, the paper) over observed voxels, L1 total variation of the
 //! occupancy probabilities, and a box loss. The box loss is NOT the released rotated 3D IoU: it
 //! is `1 - IoU` of the two boxes after aligning the prediction with the GT box frame (exact
@@ -53,6 +54,19 @@ pub enum OccupancyLoss {
     Focal,
 }
 
+/// How the centerness focal loss is normalised.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CenternessNorm {
+    /// Mean over all voxels (released code). On a 32^3 grid with a few objects the term is
+    /// ~1e-3 and barely trains a small model from scratch.
+    #[default]
+    Mean,
+    /// Sum over all voxels divided by the number of box centres in the grid (at least 1), so
+    /// each object weighs the same whatever the grid size (CenterNet's normalisation).
+    Centres,
+}
+
 /// Loss settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -61,6 +75,17 @@ pub struct LossConfig {
     pub occupancy: OccupancyLoss,
     pub focal_alpha: f64,
     pub focal_gamma: f64,
+    #[serde(default)]
+    pub centerness_norm: CenternessNorm,
+}
+
+impl LossConfig {
+    /// Reads a loss config from JSON (every field but `centerness_norm` required).
+    pub fn load(path: &std::path::Path) -> Result<Self, String> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
+    }
 }
 
 impl Default for LossConfig {
@@ -70,6 +95,7 @@ impl Default for LossConfig {
             occupancy: OccupancyLoss::L2,
             focal_alpha: 0.25,
             focal_gamma: 2.0,
+            centerness_norm: CenternessNorm::Mean,
         }
     }
 }
@@ -242,8 +268,17 @@ pub fn compute_losses(
 ) -> candle_core::Result<Losses> {
     let b = |t: &Tensor| t.unsqueeze(0);
     let (alpha, gamma) = (cfg.focal_alpha, cfg.focal_gamma);
-    let centerness =
-        sigmoid_focal(&heads.cent_logits, &b(&targets.centerness)?, alpha, gamma)?.mean_all()?;
+    let cent_t = b(&targets.centerness)?;
+    let cent_focal = sigmoid_focal(&heads.cent_logits, &cent_t, alpha, gamma)?;
+    let centerness = match cfg.centerness_norm {
+        CenternessNorm::Mean => cent_focal.mean_all()?,
+        CenternessNorm::Centres => {
+            // The splat is exactly 1 at each centre voxel and below 1 elsewhere.
+            let centres = cent_t.ge(1.0f32)?.to_dtype(DType::F32)?.sum_all()?;
+            let n = centres.to_scalar::<f32>()?.max(1.0);
+            (cent_focal.sum_all()? / f64::from(n))?
+        }
+    };
     let class = class_focal(
         &heads.clas_logits,
         &targets.class_ids,

@@ -11,7 +11,9 @@ mod plot;
 pub mod schedule;
 pub mod trainer;
 
-pub use losses::{LossConfig, LossTerms, LossWeights, Losses, OccupancyLoss, compute_losses};
+pub use losses::{
+    CenternessNorm, LossConfig, LossTerms, LossWeights, Losses, OccupancyLoss, compute_losses,
+};
 pub use plot::save_loss_curve;
 pub use schedule::{AdamW, AdamWParams, LrSchedule};
 pub use trainer::{

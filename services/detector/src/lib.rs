@@ -1,0 +1,178 @@
+//! Detector node: lifted volumes become world-frame 3D boxes on `pred/obbs`.
+//!
+//! Each `lifted` volume runs through the model's 3D net and the centerness, box and class heads;
+//! the released post-processing (heat-map NMS, threshold, top-k) gives boxes in the voxel frame,
+//! moved into the world by the volume's grid pose and published as one `Boxes` message per
+//! snippet (stamp = the snippet's last RGB frame, window = its time span, class distribution per
+//! box for the tracker). A volume of the wrong shape or with non-finite values is rejected and
+//! counted. It relays the clock it follows so the tracker stays in lockstep. No math here.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::Context;
+use candle_core::{Device, Tensor};
+use egovox_bus::{Input, NodeContext};
+use egovox_evl::cpu::{CpuEvl, HeadSet};
+use egovox_evl::live::{voxel_grid, world_boxes};
+use egovox_geom::VoxelGridSpec;
+use egovox_proto::{taxonomy, topics, v1};
+use egovox_recording::volume::decode_volume_f32;
+
+/// Detector node options (one to one with `egovox node detector` flags).
+#[derive(Debug, Clone)]
+pub struct DetectorNodeConfig {
+    pub model_config: PathBuf,
+    pub weights: PathBuf,
+    /// Detection threshold on the NMS'd centerness (None: the model config's).
+    pub det_thresh: Option<f32>,
+    /// The node whose relayed clock paces this one (the lifter).
+    pub upstream: Option<String>,
+    /// Return at the end of the replayed stream.
+    pub stop_on_eos: bool,
+}
+
+impl DetectorNodeConfig {
+    pub fn new(model_config: PathBuf, weights: PathBuf) -> Self {
+        Self {
+            model_config,
+            weights,
+            det_thresh: None,
+            upstream: Some("lifter".into()),
+            stop_on_eos: false,
+        }
+    }
+}
+
+/// What the detector did, returned when it stops.
+#[derive(Debug, Clone, Default)]
+pub struct DetectorSummary {
+    pub volumes: u64,
+    pub rejected: u64,
+    pub boxes: u64,
+    /// 3D net + heads + decoding time (s).
+    pub compute_s: f64,
+    /// `(stamp, boxes)` of every published snippet.
+    pub per_snippet: Vec<(i64, usize)>,
+}
+
+/// The `(1, C, D, H, W)` tensor and grid of a lifted volume, checked against the model.
+pub fn volume_input(
+    vol: &v1::Volume,
+    model: &CpuEvl,
+) -> Result<(Tensor, egovox_evl::data::VoxelGrid), String> {
+    let g = vol.grid.as_ref().ok_or("volume without grid")?;
+    let spec = VoxelGridSpec::try_from(g).map_err(|e| e.to_string())?;
+    let grid = voxel_grid(&spec);
+    let want_c = model.volume_channels();
+    if vol.channels as usize != want_c || grid.dims_dhw != model.cfg.lifter.voxel_size_dhw {
+        return Err(format!(
+            "volume of {} channels on a {:?} grid, the model takes {want_c} on {:?}",
+            vol.channels, grid.dims_dhw, model.cfg.lifter.voxel_size_dhw
+        ));
+    }
+    let values = decode_volume_f32(vol).map_err(|e| e.to_string())?;
+    let [d, h, w] = grid.dims_dhw;
+    let t =
+        Tensor::from_vec(values, (1, want_c, d, h, w), &Device::Cpu).map_err(|e| e.to_string())?;
+    Ok((t, grid))
+}
+
+/// Runs the detector until shutdown (or the end of the stream with `stop_on_eos`).
+pub async fn run(ctx: NodeContext, cfg: DetectorNodeConfig) -> anyhow::Result<DetectorSummary> {
+    let mut model =
+        CpuEvl::from_files(&cfg.model_config, &cfg.weights).context("loading the EVL model")?;
+    if let Some(t) = cfg.det_thresh {
+        model.set_det_thresh(t);
+    }
+    let model = Arc::new(model);
+    let publisher = ctx.publisher::<v1::Boxes>(topics::PRED_OBBS).await?;
+    let mut inbox = ctx
+        .inbox_following::<v1::Volume>(cfg.upstream.as_deref())
+        .await?;
+    inbox.subscribe(topics::LIFTED, |m| m).await?;
+    inbox.relay_clock().await?;
+    ctx.announce().await?;
+
+    let mut summary = DetectorSummary::default();
+    while let Some(input) = inbox.next().await {
+        let received = match input {
+            Input::Message(m) => m,
+            Input::EndOfStream(_) if cfg.stop_on_eos => break,
+            Input::EndOfStream(_) => continue,
+        };
+        let vol = received.value;
+        let (input, grid) = match volume_input(&vol, &model) {
+            Ok(v) => v,
+            Err(reason) => {
+                summary.rejected += 1;
+                ctx.reject(topics::LIFTED, &reason);
+                continue;
+            }
+        };
+        let m = model.clone();
+        let t0 = std::time::Instant::now();
+        let result = tokio::task::spawn_blocking(move || {
+            let (heads, _, _) = m.forward_volume(&input, HeadSet::Detection)?;
+            let (_, dets) = m.decode(&heads)?;
+            anyhow::Ok(dets)
+        })
+        .await
+        .context("detection task")?;
+        summary.compute_s += t0.elapsed().as_secs_f64();
+        let dets = match result {
+            Ok(d) => d,
+            Err(e) => {
+                summary.rejected += 1;
+                ctx.reject(topics::LIFTED, &format!("detection failed: {e:#}"));
+                continue;
+            }
+        };
+        let boxes: Vec<v1::OrientedBox> = dets
+            .first()
+            .map(|d| world_boxes(d, &grid))
+            .unwrap_or_default()
+            .iter()
+            .enumerate()
+            .map(|(i, b)| {
+                let name = taxonomy::ASE_CLASSES
+                    .get(b.class_id as usize)
+                    .copied()
+                    .unwrap_or("");
+                let mut ob =
+                    v1::OrientedBox::from_obb(&b.obb, b.class_id as i32, name, i as i64, b.prob);
+                ob.class_probs = b.class_probs.clone();
+                ob
+            })
+            .collect();
+        let stamp = vol
+            .header
+            .as_ref()
+            .map(|h| h.stamp_ns)
+            .unwrap_or(vol.window_end_ns);
+        summary.volumes += 1;
+        summary.boxes += boxes.len() as u64;
+        summary.per_snippet.push((stamp, boxes.len()));
+        tracing::debug!(stamp_ns = stamp, boxes = boxes.len(), "snippet detections");
+        let msg = v1::Boxes {
+            header: Some(v1::Header {
+                stamp_ns: stamp,
+                seq: summary.volumes,
+                recording_id: vol
+                    .header
+                    .as_ref()
+                    .map(|h| h.recording_id.clone())
+                    .unwrap_or_default(),
+            }),
+            boxes,
+            window_start_ns: vol.window_start_ns,
+            window_end_ns: vol.window_end_ns,
+            frame_id: "world".into(),
+        };
+        publisher
+            .put(&msg, received.log_time_ns.unwrap_or(stamp.max(0) as u64))
+            .await?;
+    }
+    ctx.close().await;
+    Ok(summary)
+}

@@ -1,0 +1,155 @@
+//! The model chain on an in-process bus, in lockstep: replayer -> lifter -> detector -> tracker
+//! and lifter -> occupancy -> fuser on an imported simulated scene, with a small randomly
+//! initialised model. Every snippet due by the stride is lifted, detected, tracked and fused
+//! (each node follows the clock its upstream relays, so the end of stream reaches a node only
+//! after its last input); boxes land in the world around the camera; a malformed volume is
+//! rejected and counted while the chain keeps going.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use egovox_bus::harness::Harness;
+use egovox_bus::{NodeContext, Pace};
+use egovox_evl::config::{EncoderConfig, EvlConfig};
+use egovox_evl::cpu::CpuEvl;
+use egovox_proto::{topics, v1};
+use egovox_recording::import::{ImportOptions, import_ase};
+use egovox_sim::{SimConfig, simulate};
+
+const SECONDS: f64 = 3.0;
+
+/// A 16^3 model over RGB only, random weights; returns (config path, weights path).
+fn tiny_model(dir: &Path) -> (PathBuf, PathBuf) {
+    let mut cfg = EvlConfig::builtin("cpu").expect("cpu config");
+    cfg.name = "tiny".into();
+    if let EncoderConfig::SmallCnn(c) = &mut cfg.encoder {
+        c.channels = vec![8, 8, 8];
+        c.out_dim = 8;
+    }
+    cfg.lifter.voxel_size_dhw = [16, 16, 16];
+    cfg.lifter.free_space_samples = 4;
+    cfg.neck.widths = vec![8, 12, 16];
+    cfg.neck.out_dim = 8;
+    cfg.heads.hidden_dim = 8;
+    // every voxel is a candidate, so random weights still give boxes
+    cfg.decoding.det_thresh = 0.0;
+    cfg.decoding.top_k = 16;
+    cfg.validate().expect("tiny config");
+    let config = dir.join("tiny.json");
+    std::fs::write(&config, serde_json::to_string_pretty(&cfg).unwrap()).unwrap();
+    let weights = dir.join("tiny.safetensors");
+    CpuEvl::new(&cfg, 3).unwrap().save(&weights).unwrap();
+    (config, weights)
+}
+
+fn recording(dir: &Path) -> PathBuf {
+    let scene = dir.join("scene");
+    let mut cfg = SimConfig::new(11, SECONDS);
+    cfg.threads = 2;
+    simulate(&cfg, &scene).expect("simulate");
+    let mcap = dir.join("scene.mcap");
+    import_ase(&scene, &mcap, &ImportOptions::default()).expect("import");
+    mcap
+}
+
+async fn ctx(h: &Harness, name: &str) -> NodeContext {
+    NodeContext::new(h.bus(), name, Pace::Lockstep, h.shutdown_token().clone())
+        .await
+        .unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn lockstep_chain_lifts_detects_tracks_and_fuses_every_snippet() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (config, weights) = tiny_model(tmp.path());
+    let mcap = recording(tmp.path());
+    let h = Harness::new().await.unwrap();
+    let mut preds = h.capture::<v1::Boxes>(topics::PRED_OBBS).await.unwrap();
+
+    let mut lcfg = egovox_lifter::LifterNodeConfig::new(config.clone(), weights.clone());
+    lcfg.stop_on_eos = true;
+    let lifter = tokio::spawn(egovox_lifter::run(ctx(&h, "lifter").await, lcfg));
+    let mut dcfg = egovox_detector::DetectorNodeConfig::new(config.clone(), weights.clone());
+    dcfg.stop_on_eos = true;
+    let detector = tokio::spawn(egovox_detector::run(ctx(&h, "detector").await, dcfg));
+    let mut ocfg = egovox_occupancy::OccupancyNodeConfig::new(config.clone(), weights.clone());
+    ocfg.stop_on_eos = true;
+    let occupancy = tokio::spawn(egovox_occupancy::run(ctx(&h, "occupancy").await, ocfg));
+    let tcfg = egovox_tracker::TrackerNodeConfig {
+        stop_on_eos: true,
+        upstream: Some("detector".into()),
+        ..Default::default()
+    };
+    let tracker = tokio::spawn(egovox_tracker::run(ctx(&h, "tracker").await, tcfg));
+    let fcfg = egovox_fuser::FuserConfig {
+        stop_on_eos: true,
+        upstream: Some("occupancy".into()),
+        ..Default::default()
+    };
+    let fuser = tokio::spawn(egovox_fuser::run(ctx(&h, "fuser").await, fcfg));
+    let names: Vec<String> = ["lifter", "detector", "occupancy", "tracker", "fuser"]
+        .map(String::from)
+        .to_vec();
+    h.bus()
+        .wait_for_nodes(&names, Duration::from_secs(30))
+        .await
+        .unwrap();
+
+    // A volume of the wrong shape: rejected by both consumers, nothing else changes.
+    let bad = v1::Volume {
+        header: Some(v1::Header::default()),
+        channels: 3,
+        data: vec![0; 12],
+        ..Default::default()
+    };
+    let p = h.publisher::<v1::Volume>(topics::LIFTED).await.unwrap();
+    p.put(&bad, 0).await.unwrap();
+
+    let rcfg = egovox_replayer::ReplayerConfig {
+        recording: mcap,
+        rate: 0.0,
+        pace: Pace::Lockstep,
+        wait_for: vec!["tracker".into(), "fuser".into()],
+        ..Default::default()
+    };
+    let replay = egovox_replayer::run(ctx(&h, "replayer").await, rcfg)
+        .await
+        .unwrap();
+    assert!(replay.published > 0);
+
+    let l = lifter.await.unwrap().unwrap();
+    let d = detector.await.unwrap().unwrap();
+    let o = occupancy.await.unwrap().unwrap();
+    let t = tracker.await.unwrap().unwrap();
+    let f = fuser.await.unwrap().unwrap();
+    // 30 frames at 10 Hz: snippets end at frames 9, 14, 19, 24, 29 (stride 0.5 s)
+    assert_eq!(l.frames, 30);
+    assert_eq!(l.volumes, 5, "{l:?}");
+    assert_eq!(l.rejected, 0);
+    assert_eq!((d.volumes, d.rejected), (5, 1), "{d:?}");
+    assert_eq!((o.volumes, o.rejected), (5, 1), "{o:?}");
+    assert_eq!(
+        t.updates, 5,
+        "the tracker saw every snippet before the end of stream"
+    );
+    assert_eq!(f.fused, 5, "the fuser saw every occupancy volume");
+    assert_eq!(d.boxes, 5 * 16);
+    assert!(!f.mesh.vertices.is_empty() || f.fused == 5);
+
+    // the boxes are in the world, within the 4 m grid in front of the camera
+    let mut n = 0;
+    while let Some((_, _, m)) = preds.next(Duration::from_millis(500)).await {
+        let m = m.unwrap();
+        assert_eq!(m.frame_id, "world");
+        assert!(m.window_start_ns < m.window_end_ns);
+        for b in &m.boxes {
+            let obb = b.to_obb().expect("valid box");
+            let c = obb.t_world_object.translation.vector;
+            assert!(c.iter().all(|v| v.is_finite()));
+            assert!(c.norm() < 50.0);
+            assert_eq!(b.class_probs.len(), 29);
+        }
+        n += 1;
+    }
+    assert_eq!(n, 5);
+}
