@@ -49,8 +49,15 @@ pub enum Input<E> {
 }
 
 enum Item<E> {
-    Msg { sub: usize, received: Received<E> },
-    Tick(v1::ReplayClock),
+    Msg {
+        sub: usize,
+        received: Received<E>,
+    },
+    /// A tick of clock source `sub` (the first subscriptions are the clocks).
+    Tick {
+        sub: usize,
+        clock: v1::ReplayClock,
+    },
 }
 
 struct Shared<E> {
@@ -75,8 +82,7 @@ impl<E> Shared<E> {
         {
             // Drop this subscription's oldest queued item.
             let pos = q.iter().position(|it| match it {
-                Item::Msg { sub: s, .. } => *s == sub,
-                Item::Tick(_) => sub == 0,
+                Item::Msg { sub: s, .. } | Item::Tick { sub: s, .. } => *s == sub,
             });
             if let Some(pos) = pos {
                 q.remove(pos);
@@ -95,8 +101,7 @@ impl<E> Shared<E> {
         let mut q = self.queue.lock().unwrap_or_else(|p| p.into_inner());
         let item = q.pop_front()?;
         let sub = match &item {
-            Item::Msg { sub, .. } => *sub,
-            Item::Tick(_) => 0,
+            Item::Msg { sub, .. } | Item::Tick { sub, .. } => *sub,
         };
         let mut counts = self.per_sub.lock().unwrap_or_else(|p| p.into_inner());
         counts[sub] = counts[sub].saturating_sub(1);
@@ -104,7 +109,8 @@ impl<E> Shared<E> {
     }
 }
 
-/// The merged input queue of one node. Subscription 0 is the replay clock.
+/// The merged input queue of one node. The first subscriptions are its clock sources (the
+/// replayer's clock, or the clocks relayed by the nodes it follows).
 pub struct Inbox<E> {
     ctx: NodeContext,
     shared: Arc<Shared<E>>,
@@ -112,10 +118,12 @@ pub struct Inbox<E> {
     processing_since: Option<Instant>,
     messages: u64,
     relay: Option<crate::Publisher<v1::ReplayClock>>,
+    /// Latest tick reached of each clock source (the first subscriptions).
+    clocks: Vec<Option<v1::ReplayClock>>,
 }
 
 impl<E: Send + 'static> Inbox<E> {
-    pub(crate) async fn new(ctx: NodeContext, clock_topic: &str) -> Result<Self, BusError> {
+    pub(crate) async fn new(ctx: NodeContext, clock_topics: &[String]) -> Result<Self, BusError> {
         let shared = Arc::new(Shared {
             queue: Mutex::new(VecDeque::new()),
             per_sub: Mutex::new(Vec::new()),
@@ -128,19 +136,22 @@ impl<E: Send + 'static> Inbox<E> {
             processing_since: None,
             messages: 0,
             relay: None,
+            clocks: vec![None; clock_topics.len()],
         };
         // Ticks are never dropped in lockstep; in realtime only the newest one matters.
         let clock_queue = match inbox.ctx.pace() {
             Pace::Lockstep => Queue::Fifo,
             Pace::Realtime => Queue::LatestWins(1),
         };
-        inbox
-            .add_subscription(clock_topic, clock_queue, |_topic, _meta, payload| {
-                prost::Message::decode(payload)
-                    .map(Item::Tick)
-                    .map_err(|e| e.to_string())
-            })
-            .await?;
+        for (k, topic) in clock_topics.iter().enumerate() {
+            inbox
+                .add_subscription(topic, clock_queue, move |_topic, _meta, payload| {
+                    prost::Message::decode(payload)
+                        .map(|clock| Item::Tick { sub: k, clock })
+                        .map_err(|e| e.to_string())
+                })
+                .await?;
+        }
         Ok(inbox)
     }
 
@@ -294,22 +305,28 @@ impl<E: Send + 'static> Inbox<E> {
                     self.processing_since = Some(Instant::now());
                     return Some(Input::Message(received));
                 }
-                Some(Item::Tick(clock)) => {
+                Some(Item::Tick { sub, clock }) => {
+                    self.clocks[sub] = Some(clock);
+                    // Progress is what every source has reached: the earliest of their ticks,
+                    // and the end of stream once all of them ended.
+                    let Some(reached) = self.reached() else {
+                        continue;
+                    };
                     if let Err(e) = self
                         .ctx
-                        .report_progress(clock.log_time_ns, self.messages, clock.end_of_stream)
+                        .report_progress(reached.log_time_ns, self.messages, reached.end_of_stream)
                         .await
                     {
                         tracing::warn!(node = %self.ctx.name(), error = %e, "progress not published");
                     }
                     if let Some(relay) = &self.relay {
-                        let log = clock.log_time_ns.max(0) as u64;
-                        if let Err(e) = relay.put(&clock, log).await {
+                        let log = reached.log_time_ns.max(0) as u64;
+                        if let Err(e) = relay.put(&reached, log).await {
                             tracing::warn!(node = %self.ctx.name(), error = %e, "clock not relayed");
                         }
                     }
-                    if clock.end_of_stream {
-                        return Some(Input::EndOfStream(clock));
+                    if reached.end_of_stream {
+                        return Some(Input::EndOfStream(reached));
                     }
                 }
                 None => {
@@ -324,6 +341,25 @@ impl<E: Send + 'static> Inbox<E> {
                 }
             }
         }
+    }
+
+    /// The earliest tick over the clock sources, once every source has ticked; end of stream
+    /// only when every source has ended.
+    fn reached(&self) -> Option<v1::ReplayClock> {
+        let mut out: Option<v1::ReplayClock> = None;
+        for c in &self.clocks {
+            let c = c.as_ref()?;
+            out = Some(match out {
+                None => c.clone(),
+                Some(o) => v1::ReplayClock {
+                    header: o.header,
+                    log_time_ns: o.log_time_ns.min(c.log_time_ns),
+                    messages: o.messages.min(c.messages),
+                    end_of_stream: o.end_of_stream && c.end_of_stream,
+                },
+            });
+        }
+        out
     }
 
     /// Number of inputs waiting.

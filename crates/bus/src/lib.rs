@@ -597,7 +597,7 @@ impl NodeContext {
 
     /// An empty inbox; add subscriptions, then call [`NodeContext::announce`].
     pub async fn inbox<E: Send + 'static>(&self) -> Result<Inbox<E>, BusError> {
-        Inbox::new(self.clone(), topics::REPLAY_CLOCK).await
+        Inbox::new(self.clone(), &[topics::REPLAY_CLOCK.to_string()]).await
     }
 
     /// An empty inbox paced by the clock `upstream` relays (the node whose outputs this one
@@ -607,9 +607,26 @@ impl NodeContext {
         upstream: Option<&str>,
     ) -> Result<Inbox<E>, BusError> {
         match upstream {
-            Some(node) => Inbox::new(self.clone(), &topics::relayed_clock_topic(node)).await,
+            Some(node) => self.inbox_following_all(&[node]).await,
             None => self.inbox().await,
         }
+    }
+
+    /// An empty inbox paced by the clocks of several upstream nodes (a node that consumes the
+    /// outputs of more than one chain): its progress is the earliest of their ticks, and its end
+    /// of stream comes once all of them ended. No upstream: the replayer's clock.
+    pub async fn inbox_following_all<E: Send + 'static>(
+        &self,
+        upstreams: &[&str],
+    ) -> Result<Inbox<E>, BusError> {
+        if upstreams.is_empty() {
+            return self.inbox().await;
+        }
+        let topics: Vec<String> = upstreams
+            .iter()
+            .map(|n| topics::relayed_clock_topic(n))
+            .collect();
+        Inbox::new(self.clone(), &topics).await
     }
 
     /// Counts a decoded-but-invalid message on `topic` and logs why (rate-limited).

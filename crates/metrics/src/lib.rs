@@ -14,6 +14,7 @@ pub mod bvh;
 pub mod detection;
 pub mod error;
 pub mod io;
+pub mod plot;
 pub mod report;
 pub mod surface;
 

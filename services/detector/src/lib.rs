@@ -168,6 +168,7 @@ pub async fn run(ctx: NodeContext, cfg: DetectorNodeConfig) -> anyhow::Result<De
             window_start_ns: vol.window_start_ns,
             window_end_ns: vol.window_end_ns,
             frame_id: "world".into(),
+            grid: vol.grid,
         };
         publisher
             .put(&msg, received.log_time_ns.unwrap_or(stamp.max(0) as u64))

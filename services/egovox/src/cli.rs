@@ -87,6 +87,8 @@ pub enum NodeCommand {
     Occupancy(OccupancyArgs),
     /// The tracker node: pred/obbs -> scene/obbs (and its queryable).
     Tracker(TrackerArgs),
+    /// The evaluator node: EFM3D metrics on eval/metrics, report files at the end of the stream.
+    Evaluator(EvaluatorArgs),
     /// The fuser node: pred/occupancy or gt/depth/{stream} -> scene/mesh (and its queryable).
     Fuser(FuserArgs),
 }
@@ -190,6 +192,28 @@ pub struct OccupancyArgs {
     #[arg(long, default_value = "lockstep")]
     pub pace: Pace,
     #[arg(long, default_value = "occupancy")]
+    pub name: String,
+    #[command(flatten)]
+    pub bus: BusArgs,
+}
+
+/// Flags of `node evaluator`.
+#[derive(Args, Debug)]
+pub struct EvaluatorArgs {
+    /// Write report.json, report.md and the plots here at the end of the stream.
+    #[arg(long)]
+    pub out_dir: Option<PathBuf>,
+    /// Nodes whose relayed clocks pace this one (repeatable, e.g. tracker and fuser).
+    #[arg(long)]
+    pub follow: Vec<String>,
+    /// Publish running metrics every N snippets.
+    #[arg(long, default_value_t = 10)]
+    pub every: u64,
+    #[arg(long)]
+    pub stop_on_eos: bool,
+    #[arg(long, default_value = "lockstep")]
+    pub pace: Pace,
+    #[arg(long, default_value = "evaluator")]
     pub name: String,
     #[command(flatten)]
     pub bus: BusArgs,

@@ -90,13 +90,13 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
         cfg.stop_on_eos = true;
         model_nodes.push(tokio::spawn(async move {
             let s = egovox_lifter::run(ctx, cfg).await?;
-            anyhow::Ok(format!(
-                "lifter: {} frames, {} point messages, {} rejected; {} volumes, {:.0} ms each",
-                s.frames,
-                s.point_messages,
-                s.rejected,
-                s.volumes,
-                1e3 * s.lift_s / s.volumes.max(1) as f64
+            let ms = 1e3 * s.lift_s / s.volumes.max(1) as f64;
+            anyhow::Ok((
+                format!(
+                    "lifter: {} frames, {} point messages, {} rejected; {} volumes, {ms:.0} ms each",
+                    s.frames, s.point_messages, s.rejected, s.volumes
+                ),
+                vec![("lift_ms_per_snippet", ms), ("snippets", s.volumes as f64)],
             ))
         }));
         let ctx = NodeContext::new(&bus, "detector", args.pace, shutdown.clone()).await?;
@@ -105,12 +105,13 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
         cfg.stop_on_eos = true;
         model_nodes.push(tokio::spawn(async move {
             let s = egovox_detector::run(ctx, cfg).await?;
-            anyhow::Ok(format!(
-                "detector: {} snippets, {} boxes, {} rejected; {:.0} ms each",
-                s.volumes,
-                s.boxes,
-                s.rejected,
-                1e3 * s.compute_s / s.volumes.max(1) as f64
+            let ms = 1e3 * s.compute_s / s.volumes.max(1) as f64;
+            anyhow::Ok((
+                format!(
+                    "detector: {} snippets, {} boxes, {} rejected; {ms:.0} ms each",
+                    s.volumes, s.boxes, s.rejected
+                ),
+                vec![("detect_ms_per_snippet", ms)],
             ))
         }));
         let ctx = NodeContext::new(&bus, "tracker", args.pace, shutdown.clone()).await?;
@@ -130,11 +131,13 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
             cfg.stop_on_eos = true;
             model_nodes.push(tokio::spawn(async move {
                 let s = egovox_occupancy::run(ctx, cfg).await?;
-                anyhow::Ok(format!(
-                    "occupancy: {} volumes, {} rejected; {:.0} ms each",
-                    s.volumes,
-                    s.rejected,
-                    1e3 * s.compute_s / s.volumes.max(1) as f64
+                let ms = 1e3 * s.compute_s / s.volumes.max(1) as f64;
+                anyhow::Ok((
+                    format!(
+                        "occupancy: {} volumes, {} rejected; {ms:.0} ms each",
+                        s.volumes, s.rejected
+                    ),
+                    vec![("occupancy_ms_per_snippet", ms)],
                 ))
             }));
             let ctx = NodeContext::new(&bus, "fuser", args.pace, shutdown.clone()).await?;
@@ -158,6 +161,25 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
             Some(tokio::spawn(egovox_fuser::run(ctx, cfg)))
         }
         SurfaceArg::None => None,
+    };
+    // The evaluator follows the ends of the chains, so its end of stream comes after theirs.
+    let mut ends: Vec<String> = Vec::new();
+    if tracker.is_some() {
+        ends.push("tracker".into());
+    }
+    if fuser.is_some() {
+        ends.push("fuser".into());
+    }
+    let evaluator = {
+        let ctx = NodeContext::new(&bus, "evaluator", args.pace, shutdown.clone()).await?;
+        let cfg = egovox_evaluator::EvaluatorConfig {
+            out_dir: Some(args.out.clone()),
+            upstreams: ends,
+            stop_on_eos: true,
+            ..Default::default()
+        };
+        sinks.push("evaluator".to_string());
+        tokio::spawn(egovox_evaluator::run(ctx, cfg))
     };
     let live = LiveCounts::subscribe(&bus).await?;
 
@@ -220,8 +242,13 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
         None => None,
     };
     let mut node_lines = Vec::new();
+    let mut runtime = serde_json::Map::new();
     for n in model_nodes {
-        node_lines.push(n.await.context("model node task")??);
+        let (line, values) = n.await.context("model node task")??;
+        node_lines.push(line);
+        for (k, v) in values {
+            runtime.insert(k.into(), serde_json::json!(v));
+        }
     }
     let scene = match tracker {
         Some(t) => Some(t.await.context("tracker task")??),
@@ -231,6 +258,7 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
         Some(f) => Some(f.await.context("fuser task")??),
         None => None,
     };
+    let eval = evaluator.await.context("evaluator task")??;
     let wall = started.elapsed().as_secs_f64();
     if let Err(e) = bus.session().close().await {
         tracing::debug!(error = %e, "session close");
@@ -301,6 +329,34 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
             path.display()
         );
     }
+    runtime.insert("wall_s".into(), serde_json::json!(wall));
+    runtime.insert("recording_s".into(), serde_json::json!(replay.recording_s));
+    runtime.insert(
+        "realtime_factor".into(),
+        serde_json::json!(replay.recording_s / wall.max(1e-9)),
+    );
+    runtime.insert(
+        "pace".into(),
+        serde_json::json!(format!("{:?}", args.pace).to_lowercase()),
+    );
+    runtime.insert("rate".into(), serde_json::json!(args.rate));
+    let report = egovox_evaluator::report_json(
+        &eval.snippet_metrics,
+        &eval.sequence_metrics,
+        &eval.surface,
+        serde_json::Value::Object(runtime),
+    );
+    let files =
+        egovox_evaluator::write_report(&args.out, &report, &eval.snippet_metrics, &eval.surface)?;
+    print_metrics(&report);
+    println!(
+        "  report: {}",
+        files
+            .iter()
+            .map(|f| f.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
     if let Some(f) = &surface {
         let path = args.out.join("mesh.ply");
         f.mesh
@@ -395,5 +451,38 @@ impl LiveCounts {
             .unwrap_or_else(|e| e.into_inner())
             .per_snippet
             .clone()
+    }
+}
+
+/// The final metrics of a report, one line per part.
+fn print_metrics(report: &serde_json::Value) {
+    let f = |v: &serde_json::Value| v.as_f64().map_or("-".to_string(), |v| format!("{v:.3}"));
+    for level in ["snippet", "sequence"] {
+        let d = &report["detection"][level];
+        if d.is_null() {
+            println!("  detection ({level} level): no GT or no predictions");
+            continue;
+        }
+        println!(
+            "  detection ({level} level): mAP {} mAP@0.25 {} mAP@0.5 {} precision@0.2 {} recall@0.2 {}",
+            f(&d["map"]),
+            f(&d["map_25"]),
+            f(&d["map_50"]),
+            f(&d["precision_20"]),
+            f(&d["recall_20"])
+        );
+    }
+    let s = &report["surface"];
+    if s.is_null() {
+        println!("  surface: no GT mesh or no fused mesh");
+    } else {
+        println!(
+            "  surface: acc {} m, comp {} m, prec@5cm {}, recal@5cm {}, F-score {}",
+            f(&s["acc"]),
+            f(&s["comp"]),
+            f(&s["prec"]),
+            f(&s["recal"]),
+            f(&s["fscore"])
+        );
     }
 }

@@ -255,6 +255,22 @@ async fn run_node(node: NodeCommand) -> anyhow::Result<()> {
             );
             close(bus).await;
         }
+        NodeCommand::Evaluator(a) => {
+            let bus = Bus::open(&a.bus.to_config()).await?;
+            let ctx = NodeContext::new(&bus, &a.name, a.pace, shutdown).await?;
+            let cfg = egovox_evaluator::EvaluatorConfig {
+                out_dir: a.out_dir.clone(),
+                upstreams: a.follow.clone(),
+                every: a.every,
+                stop_on_eos: a.stop_on_eos,
+                ..Default::default()
+            };
+            let s = egovox_evaluator::run(ctx, cfg)
+                .await
+                .context("evaluator failed")?;
+            println!("{}", s.report);
+            close(bus).await;
+        }
         NodeCommand::Tracker(a) => {
             let bus = Bus::open(&a.bus.to_config()).await?;
             let ctx = NodeContext::new(&bus, &a.name, a.pace, shutdown).await?;

@@ -206,6 +206,7 @@ pub async fn run(ctx: NodeContext, cfg: FuserConfig) -> anyhow::Result<FuserSumm
             t
         }
     };
+    inbox.relay_clock().await?;
     ctx.announce().await?;
     let out = MeshOutput {
         publisher,

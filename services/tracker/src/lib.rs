@@ -68,6 +68,7 @@ pub fn scene_boxes(tracker: &ObbTracker, stamp_ns: i64, seq: u64) -> v1::Boxes {
         window_start_ns: 0,
         window_end_ns: 0,
         frame_id: "world".into(),
+        grid: None,
     }
 }
 
@@ -153,6 +154,7 @@ pub async fn run(ctx: NodeContext, cfg: TrackerNodeConfig) -> anyhow::Result<Tra
         .inbox_following::<v1::Boxes>(cfg.upstream.as_deref())
         .await?;
     inbox.subscribe(topics::PRED_OBBS, |m| m).await?;
+    inbox.relay_clock().await?;
     ctx.announce().await?;
 
     let mut since_snapshot = 0u64;

@@ -65,6 +65,7 @@ fn detections(k: u64) -> v1::Boxes {
         window_start_ns: stamp(k) - 1_000_000_000,
         window_end_ns: stamp(k),
         frame_id: "world".into(),
+        grid: None,
     }
 }
 

@@ -351,6 +351,7 @@ pub fn import_ase(
                     window_start_ns: 0,
                     window_end_ns: 0,
                     frame_id: "world".into(),
+                    grid: None,
                 };
                 sink.write(topics::GT_OBBS, t, &msg)?;
             }

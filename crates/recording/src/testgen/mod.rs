@@ -259,6 +259,7 @@ pub fn write_test_recording(
             window_start_ns: 0,
             window_end_ns: 0,
             frame_id: "world".into(),
+            grid: None,
         };
         w.write_message(topics::GT_OBBS, spec.start_ns, spec.start_ns, &boxes)?;
     }
