@@ -120,6 +120,9 @@ pub struct Inbox<E> {
     relay: Option<crate::Publisher<v1::ReplayClock>>,
     /// Latest tick reached of each clock source (the first subscriptions).
     clocks: Vec<Option<v1::ReplayClock>>,
+    /// The end of stream reached but not yet relayed: it goes out once the node has handled it
+    /// (its next `next()`, `finish()`, or when the inbox is dropped), after its final outputs.
+    pending_eos: Option<v1::ReplayClock>,
 }
 
 impl<E: Send + 'static> Inbox<E> {
@@ -137,6 +140,7 @@ impl<E: Send + 'static> Inbox<E> {
             messages: 0,
             relay: None,
             clocks: vec![None; clock_topics.len()],
+            pending_eos: None,
         };
         // Ticks are never dropped in lockstep; in realtime only the newest one matters.
         let clock_queue = match inbox.ctx.pace() {
@@ -298,6 +302,7 @@ impl<E: Send + 'static> Inbox<E> {
         if let Some(t) = self.processing_since.take() {
             self.ctx.stats().record_latency(t.elapsed());
         }
+        self.finish().await;
         loop {
             match self.shared.pop() {
                 Some(Item::Msg { received, .. }) => {
@@ -319,14 +324,16 @@ impl<E: Send + 'static> Inbox<E> {
                     {
                         tracing::warn!(node = %self.ctx.name(), error = %e, "progress not published");
                     }
+                    if reached.end_of_stream {
+                        // Relayed once the node has handled it (see `pending_eos`).
+                        self.pending_eos = Some(reached.clone());
+                        return Some(Input::EndOfStream(reached));
+                    }
                     if let Some(relay) = &self.relay {
                         let log = reached.log_time_ns.max(0) as u64;
                         if let Err(e) = relay.put(&reached, log).await {
                             tracing::warn!(node = %self.ctx.name(), error = %e, "clock not relayed");
                         }
-                    }
-                    if reached.end_of_stream {
-                        return Some(Input::EndOfStream(reached));
                     }
                 }
                 None => {
@@ -339,6 +346,17 @@ impl<E: Send + 'static> Inbox<E> {
                         _ = token.cancelled() => {}
                     }
                 }
+            }
+        }
+    }
+
+    /// Relays an end of stream the node has handled (call it after the node's final outputs when
+    /// it stops at the end of the stream; dropping the inbox does it too).
+    pub async fn finish(&mut self) {
+        if let (Some(eos), Some(relay)) = (self.pending_eos.take(), &self.relay) {
+            let log = eos.log_time_ns.max(0) as u64;
+            if let Err(e) = relay.put(&eos, log).await {
+                tracing::warn!(node = %self.ctx.name(), error = %e, "end of stream not relayed");
             }
         }
     }
@@ -381,6 +399,17 @@ impl<E: Send + 'static> Inbox<E> {
         for s in self.subscribers.drain(..) {
             if let Err(e) = s.undeclare().await {
                 tracing::debug!(error = %e, "subscriber not undeclared");
+            }
+        }
+    }
+}
+
+impl<E> Drop for Inbox<E> {
+    fn drop(&mut self) {
+        if let (Some(eos), Some(relay)) = (self.pending_eos.take(), &self.relay) {
+            let log = eos.log_time_ns.max(0) as u64;
+            if let Err(e) = relay.put_now(&eos, log) {
+                tracing::warn!(node = %self.ctx.name(), error = %e, "end of stream not relayed");
             }
         }
     }

@@ -391,6 +391,11 @@ impl<M: Named> Publisher<M> {
         self.raw.put(msg.encode_to_vec(), log_time_ns).await
     }
 
+    /// [`Self::put`] without an async context (blocks until zenoh took the sample).
+    pub fn put_now(&self, msg: &M, log_time_ns: u64) -> Result<(), BusError> {
+        self.raw.put_now(msg.encode_to_vec(), log_time_ns)
+    }
+
     /// The topic suffix.
     pub fn topic(&self) -> &str {
         &self.raw.topic
@@ -405,6 +410,19 @@ pub struct RawPublisher {
 }
 
 impl RawPublisher {
+    /// Publishes without an async context, blocking until zenoh took the sample (for drops).
+    pub fn put_now(&self, payload: impl Into<ZBytes>, log_time_ns: u64) -> Result<(), BusError> {
+        let payload: ZBytes = payload.into();
+        let n = payload.len();
+        self.inner
+            .put(payload)
+            .attachment(Meta { log_time_ns }.encode().to_vec())
+            .wait()
+            .map_err(zerr(format!("publish on {}", self.topic)))?;
+        self.stats.count(&self.topic, Event::Published, n);
+        Ok(())
+    }
+
     /// Publishes `payload` with its log time as attachment.
     pub async fn put(&self, payload: impl Into<ZBytes>, log_time_ns: u64) -> Result<(), BusError> {
         let payload: ZBytes = payload.into();

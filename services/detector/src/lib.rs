@@ -174,6 +174,8 @@ pub async fn run(ctx: NodeContext, cfg: DetectorNodeConfig) -> anyhow::Result<De
             .put(&msg, received.log_time_ns.unwrap_or(stamp.max(0) as u64))
             .await?;
     }
+    // the end of stream goes on to the nodes that follow this one after the final outputs
+    inbox.finish().await;
     ctx.close().await;
     Ok(summary)
 }

@@ -83,6 +83,24 @@ pub struct BenchArgs {
     /// Short runs for smoke testing (fewer messages, noisier numbers).
     #[arg(long)]
     pub quick: bool,
+    /// Run the whole pipeline in lockstep over simulated scenes of this split and write the
+    /// EFM3D tables (docs/BENCHMARK.md); --out is then the working folder.
+    #[arg(long, value_enum)]
+    pub split: Option<crate::sim_cmd::SplitArg>,
+    /// Scenes of the split to run (with --split).
+    #[arg(long, default_value_t = 8)]
+    pub count: u64,
+    /// Seconds of each simulated scene (with --split).
+    #[arg(long, default_value_t = 20.0)]
+    pub seconds: f64,
+    /// Existing scene folders (`scene_*`) to use instead of simulating (with --split).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Where the tables go (with --split).
+    #[arg(long, default_value = "docs/BENCHMARK.md")]
+    pub doc: PathBuf,
+    #[command(flatten)]
+    pub model: crate::cli::ModelArgs,
     /// Internal: run as a helper process of the cross-process measurements.
     #[arg(long, value_enum, hide = true)]
     pub role: Option<Role>,
@@ -203,6 +221,28 @@ fn cell(s: &str) -> String {
 
 /// Runs the benchmark (or, with the hidden `--role`, a helper process).
 pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
+    if let Some(split) = args.split {
+        if split != crate::sim_cmd::SplitArg::Val {
+            anyhow::bail!("the pipeline benchmark runs on the val split (--split val)");
+        }
+        let out = args
+            .out
+            .clone()
+            .unwrap_or_else(|| PathBuf::from("out/bench-val"));
+        return crate::bench_val::run(crate::bench_val::ValBench {
+            count: args.count,
+            seconds: args.seconds,
+            out,
+            data: args.data.clone(),
+            doc: args.doc.clone(),
+            model: args.model.clone(),
+            command_line: std::env::args()
+                .map(|a| a.rsplit('/').next().unwrap_or(&a).to_string())
+                .collect::<Vec<_>>()
+                .join(" "),
+        })
+        .await;
+    }
     if let Some(role) = args.role {
         return match role {
             Role::Echo => run_echo(&args).await,

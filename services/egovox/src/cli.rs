@@ -481,6 +481,12 @@ pub struct PipelineArgs {
     /// Seconds of RGB capture time between snippets.
     #[arg(long, default_value_t = 0.5)]
     pub stride: f64,
+    /// Zero the lifter's point mask (inference ablation).
+    #[arg(long)]
+    pub no_points: bool,
+    /// Zero the lifter's free-space mask (inference ablation).
+    #[arg(long)]
+    pub no_free_space: bool,
     #[command(flatten)]
     pub bus: BusArgs,
 }

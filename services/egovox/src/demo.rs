@@ -30,7 +30,27 @@ fn default_recording() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../recordings/sim-demo.mcap")
 }
 
+/// Prints unless `quiet` (the bench runs the graph many times and reports itself).
+macro_rules! say {
+    ($quiet:expr, $($t:tt)*) => {
+        if !$quiet {
+            println!($($t)*);
+        }
+    };
+}
+
+/// `egovox run` / `egovox demo`: runs the graph and prints its summary.
 pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> {
+    run_graph(args, demo, false).await.map(|_| ())
+}
+
+/// Runs the graph on a recording until its end; returns the evaluation report (with the
+/// runtime section). `demo` shows live progress; `quiet` prints nothing.
+pub async fn run_graph(
+    args: PipelineArgs,
+    demo: bool,
+    quiet: bool,
+) -> anyhow::Result<serde_json::Value> {
     let recording = match &args.recording {
         Some(r) => r.clone(),
         None if demo => default_recording(),
@@ -87,6 +107,10 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
         let ctx = NodeContext::new(&bus, "lifter", args.pace, shutdown.clone()).await?;
         let mut cfg = egovox_lifter::LifterNodeConfig::new(model_config.clone(), weights.clone());
         cfg.stride_ns = (args.stride * 1e9).round() as i64;
+        cfg.ablation = egovox_evl::cpu::InputAblation {
+            no_points: args.no_points,
+            no_free_space: args.no_free_space,
+        };
         cfg.stop_on_eos = true;
         model_nodes.push(tokio::spawn(async move {
             let s = egovox_lifter::run(ctx, cfg).await?;
@@ -183,6 +207,18 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
     };
     let live = LiveCounts::subscribe(&bus).await?;
 
+    // Every node must be up before the first tick: a tick relayed to a node that is still
+    // loading its model would be lost, and the chain behind it would never report progress.
+    let mut all_nodes: Vec<String> = sinks.clone();
+    if with_model {
+        all_nodes.extend(["lifter".to_string(), "detector".to_string()]);
+    }
+    if args.surface == SurfaceArg::Occupancy {
+        all_nodes.push("occupancy".to_string());
+    }
+    bus.wait_for_nodes(&all_nodes, Duration::from_secs(60))
+        .await
+        .context("waiting for the pipeline's nodes")?;
     let handle = ReplayHandle::default();
     let replay_cfg = ReplayerConfig {
         recording: recording.clone(),
@@ -264,26 +300,42 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
         tracing::debug!(error = %e, "session close");
     }
 
-    println!(
+    say!(
+        quiet,
         "egovox {} — {}",
         if demo { "demo" } else { "run" },
         recording.display()
     );
-    println!(
+    say!(
+        quiet,
         "  pace {:?}, rate {}, wall {:.2} s for {:.2} s of recording",
-        args.pace, args.rate, wall, replay.recording_s
+        args.pace,
+        args.rate,
+        wall,
+        replay.recording_s
     );
-    println!(
+    say!(
+        quiet,
         "  replayed {} messages; realtime lateness p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
-        replay.published, replay.lateness_ms_p50, replay.lateness_ms_p99, replay.lateness_ms_max
+        replay.published,
+        replay.lateness_ms_p50,
+        replay.lateness_ms_p99,
+        replay.lateness_ms_max
     );
-    println!("  {:<24} {:>10} {:>10}", "topic", "replayed", "recorded");
+    say!(
+        quiet,
+        "  {:<24} {:>10} {:>10}",
+        "topic",
+        "replayed",
+        "recorded"
+    );
     for (topic, n) in &replay.per_topic {
         let rec = record
             .as_ref()
             .and_then(|r| r.per_topic.get(topic))
             .copied();
-        println!(
+        say!(
+            quiet,
             "  {:<24} {:>10} {:>10}",
             topic,
             n,
@@ -292,7 +344,8 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
     }
     if let Some(r) = &record {
         let lost = replay.published.saturating_sub(r.messages);
-        println!(
+        say!(
+            quiet,
             "  recorded {} messages ({} bytes) to {}; lost {lost}",
             r.messages,
             r.bytes,
@@ -305,12 +358,12 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
         }
     }
     for l in &node_lines {
-        println!("  {l}");
+        say!(quiet, "  {l}");
     }
     let per_snippet = live.per_snippet();
     if !per_snippet.is_empty() {
         let shown: Vec<String> = per_snippet.iter().map(|n| n.to_string()).collect();
-        println!("  detections per snippet: {}", shown.join(" "));
+        say!(quiet, "  detections per snippet: {}", shown.join(" "));
     }
     if let Some(t) = &scene {
         let path = args.out.join("scene_obbs.csv");
@@ -320,7 +373,8 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
             *per_class.entry(b.class_name.as_str()).or_default() += 1;
         }
         let classes: Vec<String> = per_class.iter().map(|(c, n)| format!("{c} {n}")).collect();
-        println!(
+        say!(
+            quiet,
             "  scene (tracker): {} updates, {} detections; {} tracked boxes ({}); written to {}",
             t.updates,
             t.detections,
@@ -348,8 +402,11 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
     );
     let files =
         egovox_evaluator::write_report(&args.out, &report, &eval.snippet_metrics, &eval.surface)?;
-    print_metrics(&report);
-    println!(
+    if !quiet {
+        print_metrics(&report);
+    }
+    say!(
+        quiet,
         "  report: {}",
         files
             .iter()
@@ -362,7 +419,8 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
         f.mesh
             .write_ply(&path, egovox_scene::PlyFormat::Binary)
             .with_context(|| format!("cannot write {}", path.display()))?;
-        println!(
+        say!(
+            quiet,
             "  surface ({}): {} inputs fused, {} rejected; mesh {} vertices, {} triangles, {:.1} m^2; grid {:.1} MB; written to {}",
             match args.surface {
                 SurfaceArg::Occupancy => "occupancy fusion",
@@ -377,7 +435,7 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
             path.display()
         );
     }
-    Ok(())
+    Ok(report)
 }
 
 fn progress_bar(recording: &Path) -> indicatif::ProgressBar {

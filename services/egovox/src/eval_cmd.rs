@@ -82,6 +82,9 @@ pub enum EvalCommand {
         /// Zero the free-space mask (input ablation).
         #[arg(long)]
         no_free_space: bool,
+        /// Detection threshold (default: the model config's).
+        #[arg(long)]
+        det_thresh: Option<f32>,
         /// Print one line of JSON instead of a table.
         #[arg(long)]
         json: bool,
@@ -96,15 +99,18 @@ fn eval_snippets(
     data: &std::path::Path,
     count: Option<usize>,
     per_scene: usize,
-    no_points: bool,
-    no_free_space: bool,
+    (no_points, no_free_space): (bool, bool),
+    det_thresh: Option<f32>,
     json: bool,
 ) -> anyhow::Result<()> {
     use egovox_evl::cpu::{CpuEvl, InputAblation};
     use egovox_evl::eval::{SnippetEvalConfig, evaluate_snippets};
     let cfg = egovox_evl::config::EvlConfig::load(config)
         .with_context(|| format!("loading the model config {}", config.display()))?;
-    let net = CpuEvl::new(&cfg, 0).context("building the model")?;
+    let mut net = CpuEvl::new(&cfg, 0).context("building the model")?;
+    if let Some(t) = det_thresh {
+        net.set_det_thresh(t);
+    }
     net.load(model)
         .with_context(|| format!("loading the weights {}", model.display()))?;
     let mut scenes = egovox_evl::train::TrainingData::open(data)
@@ -150,6 +156,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             per_scene,
             no_points,
             no_free_space,
+            det_thresh,
             json,
         } => eval_snippets(
             &config,
@@ -157,8 +164,8 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             &data,
             count,
             per_scene,
-            no_points,
-            no_free_space,
+            (no_points, no_free_space),
+            det_thresh,
             json,
         )?,
         EvalCommand::Obbs { pred, gt, json } => {

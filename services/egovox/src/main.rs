@@ -4,6 +4,7 @@
 //! recording. Library crates do the work; this file only parses flags and wires nodes together.
 
 mod bench;
+mod bench_val;
 mod cli;
 mod demo;
 mod eval_cmd;

@@ -251,6 +251,8 @@ pub async fn run(ctx: NodeContext, cfg: FuserConfig) -> anyhow::Result<FuserSumm
     out.publish(&fusion, last_stamp, last_log, &mut summary)
         .await?;
     summary.grid_bytes = fusion.grid_bytes();
+    // the end of stream goes on to the nodes that follow this one after the final outputs
+    inbox.finish().await;
     ctx.close().await;
     Ok(summary)
 }

@@ -208,6 +208,8 @@ pub async fn run(ctx: NodeContext, cfg: LifterNodeConfig) -> anyhow::Result<Lift
             }
         }
     }
+    // the end of stream goes on to the nodes that follow this one after the final outputs
+    inbox.finish().await;
     ctx.close().await;
     Ok(summary)
 }

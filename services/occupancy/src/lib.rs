@@ -103,6 +103,8 @@ pub async fn run(ctx: NodeContext, cfg: OccupancyNodeConfig) -> anyhow::Result<O
             .await?;
         summary.volumes += 1;
     }
+    // the end of stream goes on to the nodes that follow this one after the final outputs
+    inbox.finish().await;
     ctx.close().await;
     Ok(summary)
 }

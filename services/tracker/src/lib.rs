@@ -208,6 +208,8 @@ pub async fn run(ctx: NodeContext, cfg: TrackerNodeConfig) -> anyhow::Result<Tra
             .save_json(path)
             .with_context(|| format!("final tracker snapshot {}", path.display()))?;
     }
+    // the end of stream goes on to the nodes that follow this one after the final outputs
+    inbox.finish().await;
     ctx.close().await;
     Ok(summary)
 }

@@ -1,0 +1,359 @@
+//! `egovox bench --split val --count N --out DIR`: the whole pipeline in lockstep over N simulated
+//! val scenes, and docs/BENCHMARK.md in the layout of the paper's tables.
+//!
+//! For each scene (simulated into `DIR/scenes` unless `--data` names a folder of `scene_*`):
+//! import it into an MCAP recording, then run the graph once per variant: evl-cpu (detection and
+//! occupancy fusion), evl-cpu with the point mask or the free-space mask zeroed at inference,
+//! and GT-depth TSDF fusion without the model; the semi-dense points are scored against the GT
+//! mesh directly (Acc and Prec only, as in the paper). Metrics are the evaluator's per scene,
+//! averaged over scenes; runtime is the lockstep per-snippet stage times and the real-time
+//! factor of the evl-cpu runs. The markdown states the command, the data and what the paper
+//! reports on ASE/ADT/AEO for the same rows.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use egovox_metrics::{TriangleBvh, distances_to_surface, read_ply_mesh};
+use nalgebra::Point3;
+
+use crate::cli::{BusArgs, ModeArg, ModelArgs, PipelineArgs, SurfaceArg};
+
+/// One configuration of the graph.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Variant {
+    EvlCpu,
+    NoPoints,
+    NoFreeSpace,
+    GtDepth,
+}
+
+impl Variant {
+    const ALL: [Variant; 4] = [
+        Variant::EvlCpu,
+        Variant::NoPoints,
+        Variant::NoFreeSpace,
+        Variant::GtDepth,
+    ];
+
+    fn name(self) -> &'static str {
+        match self {
+            Variant::EvlCpu => "evl-cpu",
+            Variant::NoPoints => "evl-cpu, point mask zeroed",
+            Variant::NoFreeSpace => "evl-cpu, free-space mask zeroed",
+            Variant::GtDepth => "GT-depth TSDF",
+        }
+    }
+
+    fn dir(self) -> &'static str {
+        match self {
+            Variant::EvlCpu => "evl-cpu",
+            Variant::NoPoints => "no-points",
+            Variant::NoFreeSpace => "no-free-space",
+            Variant::GtDepth => "gt-depth",
+        }
+    }
+}
+
+/// Settings of the val benchmark.
+pub struct ValBench {
+    pub count: u64,
+    pub seconds: f64,
+    pub out: PathBuf,
+    pub data: Option<PathBuf>,
+    pub doc: PathBuf,
+    pub model: ModelArgs,
+    pub command_line: String,
+}
+
+fn scene_dirs(b: &ValBench) -> anyhow::Result<Vec<PathBuf>> {
+    if let Some(d) = &b.data {
+        let mut dirs: Vec<PathBuf> = std::fs::read_dir(d)
+            .with_context(|| format!("reading {}", d.display()))?
+            .filter_map(|e| e.ok())
+            .filter(|e| e.file_name().to_string_lossy().starts_with("scene_"))
+            .map(|e| e.path())
+            .collect();
+        dirs.sort();
+        dirs.truncate(b.count as usize);
+        if dirs.is_empty() {
+            bail!("no scene_* folder in {}", d.display());
+        }
+        return Ok(dirs);
+    }
+    let root = b.out.join("scenes");
+    let mut dirs = Vec::new();
+    for k in 0..b.count {
+        let seed = egovox_sim::Split::Val.seed_range().0 + k;
+        let dir = root.join(format!("scene_{seed}"));
+        if !dir.join("sim_metadata.json").exists() {
+            let cfg = egovox_sim::SimConfig::new(seed, b.seconds);
+            egovox_sim::simulate(&cfg, &dir).with_context(|| format!("simulating scene {seed}"))?;
+        }
+        dirs.push(dir);
+    }
+    Ok(dirs)
+}
+
+fn import(scene: &Path, out: &Path) -> anyhow::Result<()> {
+    if out.exists() {
+        return Ok(());
+    }
+    let options = egovox_recording::import::ImportOptions {
+        depth_every: 5,
+        depth_streams: Some(vec!["rgb".into()]),
+        depth_encoding: egovox_proto::v1::DepthEncoding::PngU16Mm,
+        ..Default::default()
+    };
+    egovox_recording::import::import_ase(scene, out, &options)
+        .with_context(|| format!("importing {}", scene.display()))?;
+    Ok(())
+}
+
+/// Acc (mean distance, m) and Prec@5cm of the scene's semi-dense points against its GT mesh.
+fn points_surface(scene: &Path) -> anyhow::Result<(f64, f64)> {
+    let data = egovox_evl::data::SceneData::open(scene)
+        .with_context(|| format!("opening {}", scene.display()))?;
+    let mesh = read_ply_mesh(&scene.join("gt_mesh.ply"))?;
+    let bvh = TriangleBvh::build(&mesh);
+    let pts: Vec<Point3<f64>> = data
+        .points
+        .xyz
+        .iter()
+        .map(|p| Point3::new(p[0] as f64, p[1] as f64, p[2] as f64))
+        .collect();
+    let d = distances_to_surface(&pts, &bvh);
+    if d.is_empty() {
+        bail!("{}: no semi-dense points", scene.display());
+    }
+    let acc = d.iter().sum::<f64>() / d.len() as f64;
+    let prec = d.iter().filter(|&&x| x < 0.05).count() as f64 / d.len() as f64;
+    Ok((acc, prec))
+}
+
+/// Mean of the finite values of `key` in `reports[..][path]`.
+fn mean_of(reports: &[serde_json::Value], path: &[&str]) -> Option<f64> {
+    let vals: Vec<f64> = reports
+        .iter()
+        .filter_map(|r| {
+            let mut v = r;
+            for p in path {
+                v = &v[*p];
+            }
+            v.as_f64()
+        })
+        .collect();
+    (!vals.is_empty()).then(|| vals.iter().sum::<f64>() / vals.len() as f64)
+}
+
+fn f3(v: Option<f64>) -> String {
+    v.map_or("-".into(), |v| format!("{v:.3}"))
+}
+
+/// Runs the benchmark and writes the markdown.
+pub async fn run(b: ValBench) -> anyhow::Result<()> {
+    std::fs::create_dir_all(&b.out).with_context(|| format!("creating {}", b.out.display()))?;
+    let scenes = scene_dirs(&b)?;
+    let mut reports: Vec<Vec<serde_json::Value>> = vec![Vec::new(); Variant::ALL.len()];
+    let mut points = Vec::new();
+    let started = std::time::Instant::now();
+    for scene in &scenes {
+        let name = scene
+            .file_name()
+            .map(|n| n.to_string_lossy().to_string())
+            .unwrap_or_default();
+        let mcap = b.out.join("recordings").join(format!("{name}.mcap"));
+        std::fs::create_dir_all(mcap.parent().unwrap_or(&b.out))?;
+        import(scene, &mcap)?;
+        points.push(points_surface(scene)?);
+        for (vi, v) in Variant::ALL.iter().enumerate() {
+            let args = PipelineArgs {
+                recording: Some(mcap.clone()),
+                out: b.out.join("runs").join(&name).join(v.dir()),
+                pace: egovox_bus::Pace::Lockstep,
+                rate: 0.0,
+                no_record: true,
+                surface: if *v == Variant::GtDepth {
+                    SurfaceArg::GtDepth
+                } else {
+                    SurfaceArg::Occupancy
+                },
+                no_model: *v == Variant::GtDepth,
+                model: b.model.clone(),
+                stride: 0.5,
+                no_points: *v == Variant::NoPoints,
+                no_free_space: *v == Variant::NoFreeSpace,
+                bus: BusArgs {
+                    namespace: format!("egovox-bench-{}", std::process::id()),
+                    mode: ModeArg::Peer,
+                    connect: Vec::new(),
+                    listen: Vec::new(),
+                    zenoh_config: None,
+                    multicast_scouting: false,
+                    shm: false,
+                },
+            };
+            let report = crate::demo::run_graph(args, false, true)
+                .await
+                .with_context(|| format!("{} on {name}", v.name()))?;
+            let snip = report["detection"]["snippet"]["map"].as_f64();
+            eprintln!(
+                "[{:>6.0}s] {name} {}: snippet mAP {} sequence mAP {} surface acc {}",
+                started.elapsed().as_secs_f64(),
+                v.name(),
+                f3(snip),
+                f3(report["detection"]["sequence"]["map"].as_f64()),
+                f3(report["surface"]["acc"].as_f64())
+            );
+            reports[vi].push(report);
+        }
+    }
+    let md = markdown(&b, &scenes, &reports, &points);
+    let local = b.out.join("BENCHMARK.md");
+    std::fs::write(&local, &md).with_context(|| format!("writing {}", local.display()))?;
+    if let Some(dir) = b.doc.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)?;
+    }
+    std::fs::write(&b.doc, &md).with_context(|| format!("writing {}", b.doc.display()))?;
+    println!("{md}");
+    eprintln!("written to {} and {}", local.display(), b.doc.display());
+    Ok(())
+}
+
+fn markdown(
+    b: &ValBench,
+    scenes: &[PathBuf],
+    reports: &[Vec<serde_json::Value>],
+    points: &[(f64, f64)],
+) -> String {
+    let names: Vec<String> = scenes
+        .iter()
+        .filter_map(|s| s.file_name().map(|n| n.to_string_lossy().to_string()))
+        .collect();
+    let mut s = String::new();
+    s.push_str("# egovox benchmark: the EFM3D tables on simulated val scenes\n\n");
+    s.push_str(&format!(
+        "Produced by `{}` ({} scenes: {}; 10 Hz, lockstep, the whole pipeline per run: replayer, \
+         lifter, detector, occupancy, tracker, fuser, evaluator). Numbers are per-scene metrics \
+         averaged over the scenes. The data differ from the paper's: these are egovox's own \
+         simulated scenes (crates/sim), much simpler than ASE, and evl-cpu is a 275k-parameter \
+         model trained on 48 of them on a 2-core CPU (models/README.md); the paper's rows are \
+         EVL with DINOv2 features trained on 10k ASE sequences. Compare trends, not values.\n\n",
+        b.command_line,
+        names.len(),
+        names.join(", ")
+    ));
+    let r = |v: Variant| &reports[Variant::ALL.iter().position(|x| *x == v).unwrap_or(0)];
+    s.push_str("## 3D object detection (mAP over IoU 0.05:0.05:0.50)\n\n");
+    s.push_str("| model | snippet mAP | sequence mAP | snippet mAP@0.25 | sequence mAP@0.25 | paper: ASE snippet / ASE sequence / AEO sequence |\n|---|---|---|---|---|---|\n");
+    for (v, paper) in [
+        (Variant::EvlCpu, "EVL: 0.40 / 0.75 / 0.22"),
+        (
+            Variant::NoPoints,
+            "EVL trained without the point mask: 0.36 / 0.69 (ASE)",
+        ),
+        (
+            Variant::NoFreeSpace,
+            "EVL trained without the free-space mask: 0.38 / 0.72 (ASE)",
+        ),
+    ] {
+        let rr = r(v);
+        s.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {paper} |\n",
+            v.name(),
+            f3(mean_of(rr, &["detection", "snippet", "map"])),
+            f3(mean_of(rr, &["detection", "sequence", "map"])),
+            f3(mean_of(rr, &["detection", "snippet", "map_25"])),
+            f3(mean_of(rr, &["detection", "sequence", "map_25"])),
+        ));
+    }
+    s.push_str(
+        "\nThe two ablation rows zero a mask at inference in the model trained with both; the \
+         paper's ablations are models trained without the input, so the rows measure how much \
+         evl-cpu relies on each mask rather than what training without it would give.\n",
+    );
+    // per class, evl-cpu
+    let mut classes: std::collections::BTreeMap<String, (Vec<f64>, Vec<f64>)> = Default::default();
+    for rep in r(Variant::EvlCpu) {
+        for (level, k) in [("snippet", 0), ("sequence", 1)] {
+            if let Some(pc) = rep["detection"][level]["per_class"].as_object() {
+                for (name, c) in pc {
+                    if let Some(ap) = c["ap"].as_f64() {
+                        let e = classes.entry(name.clone()).or_default();
+                        if k == 0 {
+                            e.0.push(ap);
+                        } else {
+                            e.1.push(ap);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    s.push_str("\n### evl-cpu per class (AP averaged over the scenes that have the class)\n\n| class | snippet AP | sequence AP | scenes |\n|---|---|---|---|\n");
+    let avg = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+    for (name, (sn, sq)) in &classes {
+        s.push_str(&format!(
+            "| {name} | {} | {} | {} |\n",
+            f3(avg(sn)),
+            f3(avg(sq)),
+            sn.len().max(sq.len())
+        ));
+    }
+    s.push_str("\n## Surface reconstruction (Acc, Comp in m; Prec, Recal at 5 cm)\n\n");
+    s.push_str("| method | Acc | Comp | Prec | Recal | paper ASE: Acc / Comp / Prec / Recal | paper ADT |\n|---|---|---|---|---|---|---|\n");
+    for (v, paper, adt) in [
+        (
+            Variant::GtDepth,
+            "GT-Depth-Fisheye: 0.011 / 0.473 / 0.945 / 0.568",
+            "0.060 / 1.392 / 0.793 / 0.360",
+        ),
+        (
+            Variant::EvlCpu,
+            "EVL: 0.057 / 0.877 / 0.822 / 0.405",
+            "0.182 / 3.105 / 0.594 / 0.106",
+        ),
+    ] {
+        let rr = r(v);
+        let label = match v {
+            Variant::GtDepth => "GT-depth TSDF fusion",
+            _ => "evl-cpu occupancy fusion",
+        };
+        s.push_str(&format!(
+            "| {label} | {} | {} | {} | {} | {paper} | {adt} |\n",
+            f3(mean_of(rr, &["surface", "acc"])),
+            f3(mean_of(rr, &["surface", "comp"])),
+            f3(mean_of(rr, &["surface", "prec"])),
+            f3(mean_of(rr, &["surface", "recal"])),
+        ));
+    }
+    let n = points.len().max(1) as f64;
+    s.push_str(&format!(
+        "| semi-dense points | {:.3} | - | {:.3} | - | 0.034 / - / 0.943 / - | 0.122 / - / 0.720 / - |\n",
+        points.iter().map(|p| p.0).sum::<f64>() / n,
+        points.iter().map(|p| p.1).sum::<f64>() / n
+    ));
+    s.push_str("\n## Runtime (lockstep, as fast as the machine allows)\n\n| stage | ms per snippet |\n|---|---|\n");
+    let rr = r(Variant::EvlCpu);
+    for (k, label) in [
+        ("lift_ms_per_snippet", "lifter: encode + lift + masks"),
+        (
+            "detect_ms_per_snippet",
+            "detector: 3D net + box heads + decoding",
+        ),
+        (
+            "occupancy_ms_per_snippet",
+            "occupancy: 3D net + occupancy head",
+        ),
+    ] {
+        s.push_str(&format!(
+            "| {label} | {} |\n",
+            mean_of(rr, &["runtime", k]).map_or("-".into(), |v| format!("{v:.0}"))
+        ));
+    }
+    s.push_str(&format!(
+        "\nReal-time factor of the evl-cpu runs (recording seconds per wall second, all nodes \
+         sharing the machine, one snippet every 0.5 s): {}. The paper reports no runtime.\n",
+        mean_of(rr, &["runtime", "realtime_factor"]).map_or("-".into(), |v| format!("{v:.2}"))
+    ));
+    s
+}
