@@ -479,11 +479,29 @@ impl ObbTracker {
     pub fn scene_tracks(&self) -> Vec<Track> {
         let now = self.last_stamp_ns.unwrap_or(i64::MIN);
         let hide = secs_to_ns(self.config.hide_after_s);
-        let shown: Vec<&Track> = self
-            .tracks
-            .iter()
-            .filter(|t| t.is_confirmed(&self.config) && now.saturating_sub(t.last_seen_ns) < hide)
-            .collect();
+        self.nms(
+            self.tracks
+                .iter()
+                .filter(|t| {
+                    t.is_confirmed(&self.config) && now.saturating_sub(t.last_seen_ns) < hide
+                })
+                .collect(),
+        )
+    }
+
+    /// The whole sequence's scene: every confirmed track, however long ago it was last matched,
+    /// after the same 3D NMS (what sequence-level evaluation scores at the end of a stream).
+    pub fn sequence_tracks(&self) -> Vec<Track> {
+        self.nms(
+            self.tracks
+                .iter()
+                .filter(|t| t.is_confirmed(&self.config))
+                .collect(),
+        )
+    }
+
+    /// 3D NMS over `shown` (in id order).
+    fn nms(&self, shown: Vec<&Track>) -> Vec<Track> {
         let mut suppressed = vec![false; shown.len()];
         for i in 0..shown.len() {
             for j in i + 1..shown.len() {
@@ -755,6 +773,26 @@ mod tests {
             class_id: class,
             class_probs: None,
         }
+    }
+
+    #[test]
+    fn sequence_scene_keeps_tracks_hidden_from_the_live_scene() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let gt = gt_boxes();
+        let mut t = ObbTracker::new(TrackerConfig::released()).unwrap();
+        // box 0 is seen for 2 s, then only box 1 for 6 s more
+        for f in 0..80i64 {
+            let mut dets = vec![noisy(&mut rng, &gt[1].0, gt[1].1, 0.9)];
+            if f < 20 {
+                dets.push(noisy(&mut rng, &gt[0].0, gt[0].1, 0.9));
+            }
+            t.update(f * HZ_NS, &dets).unwrap();
+        }
+        let live: Vec<u32> = t.scene_tracks().iter().map(|k| k.class_id).collect();
+        let all: Vec<u32> = t.sequence_tracks().iter().map(|k| k.class_id).collect();
+        assert_eq!(live, vec![gt[1].1], "box 0 unseen for 6 s > hide_after_s");
+        assert_eq!(all.len(), 2, "{all:?}");
+        assert!(all.contains(&gt[0].1) && all.contains(&gt[1].1));
     }
 
     /// Noisy, duplicated, flickering detections of the GT boxes plus one-off false positives and

@@ -3,8 +3,10 @@
 //! Every `pred/obbs` message is one tracker update (`egovox_scene::ObbTracker`, released
 //! defaults); after each update the scene (confirmed tracks after 3D NMS, `instance_id` = track
 //! id) is published on `scene/obbs` and kept for the `scene/obbs` queryable, so a viewer that joins
-//! late gets it at once. With `state`, the tracker's full state is restored from that file at start
-//! (same tracks, same ids) and written back every `snapshot_every` updates and at the end. Invalid
+//! late gets it at once; at the end of the stream the scene is every confirmed track of the
+//! sequence (the live one hides tracks unseen for `hide_after_s`). With `state`, the tracker's
+//! full state is restored from that file at start (same tracks, same ids) and written back every
+//! `snapshot_every` updates and at the end. Invalid
 //! boxes are rejected one by one (counted) and the rest of the message is used; a message whose
 //! time goes backwards is rejected whole. This crate holds no tracking math.
 
@@ -55,9 +57,15 @@ pub struct TrackerSummary {
     pub scene: v1::Boxes,
 }
 
-/// The scene message of a tracker state, stamped `stamp_ns`.
+/// The scene message of a tracker state, stamped `stamp_ns`: the live scene (tracks matched
+/// in the last `hide_after_s`).
 pub fn scene_boxes(tracker: &ObbTracker, stamp_ns: i64, seq: u64) -> v1::Boxes {
-    let boxes = tracker.scene_tracks().iter().map(track_box).collect();
+    boxes_message(&tracker.scene_tracks(), stamp_ns, seq)
+}
+
+/// The message of a set of tracks.
+fn boxes_message(tracks: &[Track], stamp_ns: i64, seq: u64) -> v1::Boxes {
+    let boxes = tracks.iter().map(track_box).collect();
     v1::Boxes {
         header: Some(v1::Header {
             stamp_ns,
@@ -158,10 +166,14 @@ pub async fn run(ctx: NodeContext, cfg: TrackerNodeConfig) -> anyhow::Result<Tra
     ctx.announce().await?;
 
     let mut since_snapshot = 0u64;
+    let mut ended = false;
     while let Some(input) = inbox.next().await {
         let received = match input {
             Input::Message(m) => m,
-            Input::EndOfStream(_) if cfg.stop_on_eos => break,
+            Input::EndOfStream(_) if cfg.stop_on_eos => {
+                ended = true;
+                break;
+            }
             Input::EndOfStream(_) => continue,
         };
         let msg = received.value;
@@ -202,6 +214,16 @@ pub async fn run(ctx: NodeContext, cfg: TrackerNodeConfig) -> anyhow::Result<Tra
                 tracing::error!(error = %e, "tracker snapshot not written");
             }
         }
+    }
+    // At the end of the stream the scene is the whole sequence's: every confirmed track, also
+    // those not seen in the last seconds (sequence-level evaluation scores this one).
+    if ended {
+        seq += 1;
+        let stamp = summary.scene.header.as_ref().map_or(0, |h| h.stamp_ns);
+        let scene = boxes_message(&tracker.sequence_tracks(), stamp, seq);
+        *latest.lock().unwrap_or_else(|e| e.into_inner()) = scene.clone();
+        publisher.put(&scene, stamp.max(0) as u64).await?;
+        summary.scene = scene;
     }
     if let Some(path) = &cfg.state {
         tracker
