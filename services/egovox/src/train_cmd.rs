@@ -34,6 +34,10 @@ pub struct TrainArgs {
     /// Continue from the checkpoint beside --out.
     #[arg(long)]
     pub resume: bool,
+    /// Stop after this many steps of the --steps schedule (as an interrupted run would; the
+    /// checkpoint allows --resume), e.g. to compare runs at equal steps.
+    #[arg(long)]
+    pub stop_after: Option<usize>,
     /// Seed of the initialisation, the sampling and the augmentation.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -110,7 +114,10 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         steps = args.steps,
         "training"
     );
-    trainer.run(&data, &paths, true).context("training")?;
+    let stop = args.stop_after.unwrap_or(args.steps);
+    trainer
+        .run_until(&data, &paths, stop, true)
+        .context("training")?;
     let last = trainer.history.last().copied().unwrap_or_default();
     println!(
         "trained {} steps, final loss {:.4}; model {}, loss curve {}",
