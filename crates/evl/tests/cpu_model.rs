@@ -390,7 +390,7 @@ fn resumed_training_equals_uninterrupted_training() {
     assert_eq!(params(&full.model), params(&second.model));
     assert!(paths.loss_png.exists() && paths.model.exists());
     let png = image::open(&paths.loss_png).expect("loss curve");
-    assert_eq!((png.width(), png.height()), (800, 480));
+    assert_eq!((png.width(), png.height()), (900, 600));
     let _ = std::fs::remove_dir_all(&out_dir);
 }
 

@@ -81,15 +81,25 @@ pub async fn run(ctx: NodeContext, cfg: LifterNodeConfig) -> anyhow::Result<Lift
         .context("snippet window")?;
     let publisher = ctx.publisher::<v1::Volume>(topics::LIFTED).await?;
     let mut inbox = ctx.inbox::<In>().await?;
+    // Realtime: the inbox keeps a snippet's worth of frames per stream, so the frames arriving
+    // while a snippet is lifted are queued rather than dropped and the window has no gaps (a
+    // lifter that cannot keep up still drops, counted, once it is a whole snippet behind).
+    let queue = match ctx.pace() {
+        egovox_bus::Pace::Realtime => egovox_bus::Queue::LatestWins(cfg.t_frames + 2),
+        egovox_bus::Pace::Lockstep => egovox_bus::Queue::Fifo,
+    };
     for &s in &streams {
         inbox
-            .subscribe(
+            .subscribe_with(
                 &topics::camera_frame_topic(s.name()),
+                queue,
                 move |m: v1::CameraFrame| In::Frame(s, m),
             )
             .await?;
     }
-    inbox.subscribe(topics::POINTS, In::Points).await?;
+    inbox
+        .subscribe_with(topics::POINTS, queue, In::Points)
+        .await?;
     inbox.relay_clock().await?;
     ctx.announce().await?;
 
