@@ -402,25 +402,7 @@ pub fn decode_frame(
             decoded.height()
         )));
     }
-    let hw = (w * h) as usize;
-    let planes = match stream {
-        Stream::Rgb => {
-            let rgb = decoded.into_rgb8();
-            let mut out = vec![0f32; 3 * hw];
-            for (i, px) in rgb.pixels().enumerate() {
-                for c in 0..3 {
-                    out[c * hw + i] = f32::from(px.0[c]) / 255.0;
-                }
-            }
-            out
-        }
-        Stream::SlamLeft | Stream::SlamRight => decoded
-            .into_luma8()
-            .into_raw()
-            .into_iter()
-            .map(|v| f32::from(v) / 255.0)
-            .collect(),
-    };
+    let planes = crate::data::snippet::planar_f32(decoded, stream);
     Ok(LiveFrame {
         time_ns,
         planes,

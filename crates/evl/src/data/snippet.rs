@@ -156,8 +156,14 @@ fn read_image(path: &Path, stream: Stream, cal: &CameraCalibration) -> Result<Ve
             ),
         ));
     }
-    let hw = (cal.width * cal.height) as usize;
-    Ok(match stream {
+    Ok(planar_f32(img, stream))
+}
+
+/// A decoded image as planar `C x H x W` f32 in [0, 1] with the stream's channels (RGB 3,
+/// SLAM 1 grey), converting from whatever colour type it was stored in.
+pub(crate) fn planar_f32(img: image::DynamicImage, stream: Stream) -> Vec<f32> {
+    let hw = (img.width() * img.height()) as usize;
+    match stream {
         Stream::Rgb => {
             let rgb = img.into_rgb8();
             let mut out = vec![0f32; 3 * hw];
@@ -174,7 +180,7 @@ fn read_image(path: &Path, stream: Stream, cal: &CameraCalibration) -> Result<Ve
             .into_iter()
             .map(|v| f32::from(v) / 255.0)
             .collect(),
-    })
+    }
 }
 
 /// A ray-distance depth map (uint16 mm) in metres.
