@@ -4,7 +4,7 @@
 //! each input of a [`SceneView`] into the Foxglove messages it changes. Every emitted message
 //! carries the whole state of its channel (a `SceneUpdate` deletes all entities of its topic and
 //! re-adds them, a point cloud holds every point so far), so the latest message of each channel
-//! is the current scene: a client that joins late needs only those.
+//! is the current scene: a client that joins late needs only those ([`Emitter::snapshot`]).
 
 use foxglove::Encode;
 use foxglove::messages as fg;
@@ -119,6 +119,7 @@ pub struct Emitter {
     /// The points changed since they were last sent.
     points_pending: bool,
     trajectory_pending: bool,
+    last_log_ns: u64,
 }
 
 pub(crate) fn timestamp(ns: i64) -> Option<fg::Timestamp> {
@@ -483,6 +484,11 @@ impl Emitter {
         }
     }
 
+    /// The latest log time applied (stamps snapshots for clients that join late).
+    pub fn last_log_ns(&self) -> u64 {
+        self.last_log_ns
+    }
+
     pub fn view(&self) -> &SceneView {
         &self.view
     }
@@ -499,31 +505,27 @@ impl Emitter {
         log_time_ns: u64,
         wall_ns: i64,
     ) -> (Vec<Emitted>, Vec<String>) {
+        self.apply_for(input, log_time_ns, wall_ns, |_| true)
+    }
+
+    /// Like [`Emitter::apply`], encoding only the channels `wanted` (those with subscribers:
+    /// a large mesh costs real time to encode); the view itself is always updated.
+    pub fn apply_for(
+        &mut self,
+        input: ViewInput,
+        log_time_ns: u64,
+        wall_ns: i64,
+        wanted: impl Fn(Channel) -> bool,
+    ) -> (Vec<Emitted>, Vec<String>) {
         let (changed, bad) = self.view.apply(input, wall_ns);
-        let stamp = log_time_ns as i64;
-        let mut out = Vec::new();
-        let mut emit = |channel: Channel, data: Vec<u8>| {
-            out.push(Emitted {
-                channel,
-                log_time_ns,
-                data,
-            })
-        };
+        self.last_log_ns = self.last_log_ns.max(log_time_ns);
+        let mut due_now = Vec::new();
         match changed {
             Changed::Frame {
                 rgb: true,
                 trajectory,
             } => {
-                if let Some(img) = compressed_image(&self.view) {
-                    emit(Channel::Image, img.encode_to_vec());
-                }
-                if let Some(tf) = frame_transforms(&self.view) {
-                    emit(Channel::Transforms, tf.encode_to_vec());
-                }
-                emit(
-                    Channel::Frustum,
-                    frustum_update(&self.view, stamp).encode_to_vec(),
-                );
+                due_now.extend([Channel::Image, Channel::Transforms, Channel::Frustum]);
                 self.trajectory_pending |= trajectory;
                 if self.trajectory_pending
                     && due(
@@ -532,10 +534,7 @@ impl Emitter {
                         self.opts.trajectory_period_ns,
                     )
                 {
-                    emit(
-                        Channel::Trajectory,
-                        trajectory_update(&self.view, stamp).encode_to_vec(),
-                    );
+                    due_now.push(Channel::Trajectory);
                     self.last_trajectory_ns = Some(log_time_ns);
                     self.trajectory_pending = false;
                 }
@@ -543,38 +542,50 @@ impl Emitter {
             Changed::Points => {
                 self.points_pending = true;
                 if due(self.last_points_ns, log_time_ns, self.opts.points_period_ns) {
-                    emit(
-                        Channel::Points,
-                        point_cloud(&self.view, stamp).encode_to_vec(),
-                    );
+                    due_now.push(Channel::Points);
                     self.last_points_ns = Some(log_time_ns);
                     self.points_pending = false;
                 }
             }
-            Changed::SceneBoxes => emit(
-                Channel::SceneBoxes,
-                boxes_update(self.view.boxes(), stamp, false).encode_to_vec(),
-            ),
-            Changed::GtBoxes => emit(
-                Channel::GtBoxes,
-                boxes_update(self.view.gt_boxes(), stamp, true).encode_to_vec(),
-            ),
-            Changed::Mesh => emit(
-                Channel::Mesh,
-                mesh_update(&self.view, stamp).encode_to_vec(),
-            ),
-            Changed::Occupancy => {
-                if let Some(g) = voxel_grid(&self.view) {
-                    emit(Channel::Occupancy, g.encode_to_vec());
-                }
-            }
+            Changed::SceneBoxes => due_now.push(Channel::SceneBoxes),
+            Changed::GtBoxes => due_now.push(Channel::GtBoxes),
+            Changed::Mesh => due_now.push(Channel::Mesh),
+            Changed::Occupancy => due_now.push(Channel::Occupancy),
             Changed::Frame { rgb: false, .. }
             | Changed::Nothing
             | Changed::Snippet
             | Changed::Metrics
             | Changed::Status => {}
         }
+        let out = due_now
+            .into_iter()
+            .filter(|c| wanted(*c))
+            .filter_map(|c| self.snapshot(c, log_time_ns))
+            .collect();
         (out, bad)
+    }
+
+    /// The current message of `channel` (what a client subscribing now is sent), stamped
+    /// `log_time_ns`; None while the view has nothing for it.
+    pub fn snapshot(&self, channel: Channel, log_time_ns: u64) -> Option<Emitted> {
+        let stamp = log_time_ns as i64;
+        let v = &self.view;
+        let data = match channel {
+            Channel::SceneBoxes => boxes_update(v.boxes(), stamp, false).encode_to_vec(),
+            Channel::GtBoxes => boxes_update(v.gt_boxes(), stamp, true).encode_to_vec(),
+            Channel::Trajectory => trajectory_update(v, stamp).encode_to_vec(),
+            Channel::Frustum => frustum_update(v, stamp).encode_to_vec(),
+            Channel::Mesh => mesh_update(v, stamp).encode_to_vec(),
+            Channel::Occupancy => voxel_grid(v)?.encode_to_vec(),
+            Channel::Points => point_cloud(v, stamp).encode_to_vec(),
+            Channel::Image => compressed_image(v)?.encode_to_vec(),
+            Channel::Transforms => frame_transforms(v)?.encode_to_vec(),
+        };
+        Some(Emitted {
+            channel,
+            log_time_ns,
+            data,
+        })
     }
 
     /// The accumulating channels not sent since they last changed (call at the end of a stream).

@@ -182,6 +182,13 @@ pub async fn run(b: ValBench) -> anyhow::Result<()> {
                 stride: 0.5,
                 no_points: *v == Variant::NoPoints,
                 no_free_space: *v == Variant::NoFreeSpace,
+                view: false,
+                viewer: crate::cli::ViewerAddrs {
+                    ws: "127.0.0.1:0".parse()?,
+                    http: "127.0.0.1:0".parse()?,
+                    backlog: 256,
+                },
+                foxglove: false,
                 bus: BusArgs {
                     namespace: format!("egovox-bench-{}", std::process::id()),
                     mode: ModeArg::Peer,

@@ -25,6 +25,8 @@ pub enum Command {
     Replay(ReplayArgs),
     /// Record bus topics into an MCAP file (the recorder node).
     Record(RecordArgs),
+    /// Serve the live scene to Foxglove and on a web page (the viewer node).
+    View(ViewArgs),
     /// Run one node as its own process.
     Node {
         #[command(subcommand)]
@@ -91,6 +93,8 @@ pub enum NodeCommand {
     Evaluator(EvaluatorArgs),
     /// The fuser node: pred/occupancy or gt/depth/{stream} -> scene/mesh (and its queryable).
     Fuser(FuserArgs),
+    /// The viewer node: the scene to Foxglove (WebSocket) and the built-in web page.
+    Viewer(ViewArgs),
 }
 
 /// The EVL model a node runs.
@@ -429,6 +433,10 @@ pub struct RecordArgs {
     /// Finish when the replayer reaches the end of its stream.
     #[arg(long)]
     pub stop_on_eos: bool,
+    /// Nodes whose relayed clocks pace the recorder (repeatable: the ends of the chains, e.g.
+    /// tracker and fuser), so their last outputs are recorded; default the replayer's clock.
+    #[arg(long)]
+    pub follow: Vec<String>,
     #[arg(long, default_value = "lockstep")]
     pub pace: Pace,
     /// Node name.
@@ -443,6 +451,7 @@ impl RecordArgs {
         let mut cfg = egovox_recorder::RecorderConfig {
             out: self.out.clone(),
             stop_on_eos: self.stop_on_eos,
+            upstreams: self.follow.clone(),
             ..Default::default()
         };
         if !self.topics.is_empty() {
@@ -487,6 +496,57 @@ pub struct PipelineArgs {
     /// Zero the lifter's free-space mask (inference ablation).
     #[arg(long)]
     pub no_free_space: bool,
+    /// Serve the live scene to Foxglove (--ws) and on the built-in web page (--http); after the
+    /// run the viewer keeps serving until Ctrl-C.
+    #[arg(long)]
+    pub view: bool,
+    #[command(flatten)]
+    pub viewer: ViewerAddrs,
+    /// Also write DIR/foxglove.mcap: the recorded run in Foxglove schemas.
+    #[arg(long)]
+    pub foxglove: bool,
+    #[command(flatten)]
+    pub bus: BusArgs,
+}
+
+/// Where the viewer listens.
+#[derive(Args, Debug, Clone)]
+pub struct ViewerAddrs {
+    /// Foxglove WebSocket address (protocol foxglove.websocket.v1).
+    #[arg(long, default_value = "127.0.0.1:8765")]
+    pub ws: std::net::SocketAddr,
+    /// Web page address.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub http: std::net::SocketAddr,
+    /// Messages queued per Foxglove client before the oldest is dropped.
+    #[arg(long, default_value_t = 256)]
+    pub backlog: usize,
+}
+
+impl ViewerAddrs {
+    pub fn to_config(&self) -> egovox_viewer::ViewerConfig {
+        egovox_viewer::ViewerConfig {
+            ws_addr: self.ws,
+            http_addr: self.http,
+            backlog: self.backlog,
+            stop_on_eos: false,
+        }
+    }
+}
+
+/// Flags of `egovox view`.
+#[derive(Args, Debug, Clone)]
+pub struct ViewArgs {
+    #[command(flatten)]
+    pub addrs: ViewerAddrs,
+    /// Stop at the end of the replayed stream instead of serving until Ctrl-C.
+    #[arg(long)]
+    pub stop_on_eos: bool,
+    #[arg(long, default_value = "realtime")]
+    pub pace: Pace,
+    /// Node name.
+    #[arg(long, default_value = "viewer")]
+    pub name: String,
     #[command(flatten)]
     pub bus: BusArgs,
 }

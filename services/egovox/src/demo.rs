@@ -5,7 +5,9 @@
 //! node follows the clock its upstream relays, and the replayer is paced by the recorder, the
 //! tracker and the fuser (the ends of the chains). `demo` adds a live progress line (replay
 //! position, snippets, boxes of the last snippet, tracked boxes) and a final summary; with
-//! `--out DIR` it writes DIR/scene_obbs.csv (efm3d format) and DIR/mesh.ply.
+//! `--out DIR` it writes DIR/scene_obbs.csv (efm3d format) and DIR/mesh.ply; `--foxglove` adds
+//! DIR/foxglove.mcap, and `--view` serves the scene live (Foxglove WebSocket and the web page)
+//! and keeps serving it after the run until Ctrl-C.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -68,22 +70,23 @@ pub async fn run_graph(
     let bus = Bus::open(&args.bus.to_config()).await?;
     let mut sinks = Vec::new();
 
-    let recorder = if args.no_record {
-        None
+    if args.foxglove && args.no_record {
+        bail!("--foxglove converts the recorded run: drop --no-record");
+    }
+    // Bind the viewer's ports first: a port in use is an error before anything starts.
+    let viewer = if args.view {
+        let cfg = args.viewer.to_config();
+        let listeners = egovox_viewer::Listeners::bind(&cfg).await?;
+        println!(
+            "viewer: web page http://{} | Foxglove ws://{}",
+            listeners.http_addr(),
+            listeners.ws_addr()
+        );
+        let ctx = NodeContext::new(&bus, "viewer", args.pace, shutdown.clone()).await?;
+        Some(tokio::spawn(egovox_viewer::run(ctx, cfg, listeners)))
     } else {
-        let ctx = NodeContext::new(&bus, "recorder", args.pace, shutdown.clone()).await?;
-        // The replayed topics only: the recorder follows the replayer's clock, so outputs of
-        // nodes further down the chains could still be in flight when it closes the file.
-        let cfg = egovox_recorder::RecorderConfig {
-            out: out_file.clone(),
-            stop_on_eos: true,
-            topics: vec!["sensor/**".into(), "gt/**".into()],
-            ..Default::default()
-        };
-        sinks.push("recorder".to_string());
-        Some(tokio::spawn(egovox_recorder::run(ctx, cfg)))
+        None
     };
-
     let with_model = !args.no_model;
     if args.surface == SurfaceArg::Occupancy && !with_model {
         bail!(
@@ -194,6 +197,24 @@ pub async fn run_graph(
     if fuser.is_some() {
         ends.push("fuser".into());
     }
+    let recorder = if args.no_record {
+        None
+    } else {
+        let ctx = NodeContext::new(&bus, "recorder", args.pace, shutdown.clone()).await?;
+        // The data and what the chains make of it (not the lifted volumes: tens of MB); the
+        // recorder follows the ends of the chains, so their last outputs are in the file.
+        let cfg = egovox_recorder::RecorderConfig {
+            out: out_file.clone(),
+            stop_on_eos: true,
+            topics: ["sensor/**", "gt/**", "pred/**", "scene/**"]
+                .map(String::from)
+                .to_vec(),
+            upstreams: ends.clone(),
+            ..Default::default()
+        };
+        sinks.push("recorder".to_string());
+        Some(tokio::spawn(egovox_recorder::run(ctx, cfg)))
+    };
     let evaluator = {
         let ctx = NodeContext::new(&bus, "evaluator", args.pace, shutdown.clone()).await?;
         let cfg = egovox_evaluator::EvaluatorConfig {
@@ -210,6 +231,9 @@ pub async fn run_graph(
     // Every node must be up before the first tick: a tick relayed to a node that is still
     // loading its model would be lost, and the chain behind it would never report progress.
     let mut all_nodes: Vec<String> = sinks.clone();
+    if viewer.is_some() {
+        all_nodes.push("viewer".to_string());
+    }
     if with_model {
         all_nodes.extend(["lifter".to_string(), "detector".to_string()]);
     }
@@ -296,9 +320,6 @@ pub async fn run_graph(
     };
     let eval = evaluator.await.context("evaluator task")??;
     let wall = started.elapsed().as_secs_f64();
-    if let Err(e) = bus.session().close().await {
-        tracing::debug!(error = %e, "session close");
-    }
 
     say!(
         quiet,
@@ -343,7 +364,11 @@ pub async fn run_graph(
         );
     }
     if let Some(r) = &record {
-        let lost = replay.published.saturating_sub(r.messages);
+        let lost: u64 = replay
+            .per_topic
+            .iter()
+            .map(|(t, n)| n.saturating_sub(r.per_topic.get(t).copied().unwrap_or(0)))
+            .sum();
         say!(
             quiet,
             "  recorded {} messages ({} bytes) to {}; lost {lost}",
@@ -434,6 +459,35 @@ pub async fn run_graph(
             f.grid_bytes as f64 / 1e6,
             path.display()
         );
+    }
+    if args.foxglove {
+        let path = args.out.join("foxglove.mcap");
+        let s = egovox_viz::export_foxglove(&out_file, &path)
+            .with_context(|| format!("exporting {} for Foxglove", out_file.display()))?;
+        if !quiet {
+            crate::import_cmd::print_foxglove_export(&s);
+        }
+    }
+    if let Some(v) = viewer {
+        say!(
+            quiet,
+            "viewer: the run is over; still serving its scene until Ctrl-C"
+        );
+        shutdown.cancelled().await;
+        let s = v.await.context("viewer task")??;
+        say!(
+            quiet,
+            "viewer: {} inputs, {} rejected; {} Foxglove clients, {} messages sent, {} dropped; {} web requests",
+            s.applied,
+            s.rejected,
+            s.clients_served,
+            s.messages_sent,
+            s.client_drops,
+            s.http_requests
+        );
+    }
+    if let Err(e) = bus.session().close().await {
+        tracing::debug!(error = %e, "session close");
     }
     Ok(report)
 }

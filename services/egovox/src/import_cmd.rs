@@ -177,6 +177,9 @@ pub fn run(args: ImportArgs) -> anyhow::Result<()> {
 pub enum ExportWhat {
     /// A Boxes topic as efm3d's OBB CSV (time_ns, pose, scale, name, instance, sem_id, prob).
     Obbs,
+    /// The scene and sensor topics in Foxglove's well-known schemas, as an MCAP that opens in
+    /// Foxglove with a 3D panel (layout: docs/foxglove-layout.json).
+    Foxglove,
 }
 
 /// Flags of `egovox export`.
@@ -187,10 +190,10 @@ pub struct ExportArgs {
     pub what: ExportWhat,
     /// The recording to read.
     pub recording: PathBuf,
-    /// Topic carrying egovox.v1.Boxes.
+    /// Topic carrying egovox.v1.Boxes (obbs).
     #[arg(long, default_value = "gt/obbs")]
     pub topic: String,
-    /// Output CSV.
+    /// Output file (CSV for obbs, MCAP for foxglove).
     #[arg(short, long)]
     pub out: PathBuf,
 }
@@ -198,6 +201,11 @@ pub struct ExportArgs {
 /// Runs `egovox export`.
 pub fn run_export(args: ExportArgs) -> anyhow::Result<()> {
     match args.what {
+        ExportWhat::Foxglove => {
+            let s = egovox_viz::export_foxglove(&args.recording, &args.out)
+                .with_context(|| format!("exporting {} for Foxglove", args.recording.display()))?;
+            print_foxglove_export(&s);
+        }
         ExportWhat::Obbs => {
             let s = import::export_obbs(&args.recording, &args.topic, &args.out).with_context(
                 || format!("exporting `{}` of {}", args.topic, args.recording.display()),
@@ -212,4 +220,23 @@ pub fn run_export(args: ExportArgs) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// The summary lines of a Foxglove export.
+pub fn print_foxglove_export(s: &egovox_viz::ExportSummary) {
+    println!(
+        "wrote {} (Foxglove schemas) from {}: {} messages used, {} on other topics, {} rejected; {} tracked boxes at the end",
+        s.output.display(),
+        s.input.display(),
+        s.used,
+        s.skipped,
+        s.rejected,
+        s.final_tracks
+    );
+    for (topic, n) in &s.written {
+        println!("  {topic:<20} {n:>6}");
+    }
+    for e in &s.first_errors {
+        println!("  rejected: {e}");
+    }
 }

@@ -62,6 +62,7 @@ async fn dispatch(cmd: Command) -> anyhow::Result<()> {
     match cmd {
         Command::Replay(a) => run_node(NodeCommand::Replayer(a)).await,
         Command::Record(a) => run_node(NodeCommand::Recorder(a)).await,
+        Command::View(a) => run_node(NodeCommand::Viewer(a)).await,
         Command::Node { node } => run_node(node).await,
         Command::Inspect { recording, json } => {
             let report = egovox_recording::inspect(&recording)?;
@@ -335,6 +336,32 @@ async fn run_node(node: NodeCommand) -> anyhow::Result<()> {
                 s.fused,
                 s.rejected,
                 s.mesh.triangles.len()
+            );
+            close(bus).await;
+        }
+        NodeCommand::Viewer(a) => {
+            let bus = Bus::open(&a.bus.to_config()).await?;
+            let mut cfg = a.addrs.to_config();
+            cfg.stop_on_eos = a.stop_on_eos;
+            let listeners = egovox_viewer::Listeners::bind(&cfg).await?;
+            // One line with both addresses, for people and for scripts (ports may be 0 = any).
+            println!(
+                "viewer: web page http://{} | Foxglove ws://{}",
+                listeners.http_addr(),
+                listeners.ws_addr()
+            );
+            let ctx = NodeContext::new(&bus, &a.name, a.pace, shutdown).await?;
+            let s = egovox_viewer::run(ctx, cfg, listeners)
+                .await
+                .context("viewer failed")?;
+            eprintln!(
+                "viewer: {} inputs, {} rejected; {} Foxglove clients, {} messages sent, {} dropped; {} web requests",
+                s.applied,
+                s.rejected,
+                s.clients_served,
+                s.messages_sent,
+                s.client_drops,
+                s.http_requests
             );
             close(bus).await;
         }

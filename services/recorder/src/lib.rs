@@ -37,6 +37,9 @@ pub struct RecorderConfig {
     pub chunk_size: u64,
     pub compression: Compression,
     pub recording_id: String,
+    /// Nodes whose relayed clocks pace this one (the ends of the chains, so their outputs are
+    /// in the file before it closes); empty = the replayer's clock.
+    pub upstreams: Vec<String>,
 }
 
 impl Default for RecorderConfig {
@@ -48,6 +51,7 @@ impl Default for RecorderConfig {
             chunk_size: 4 << 20,
             compression: Compression::Zstd,
             recording_id: String::new(),
+            upstreams: Vec::new(),
         }
     }
 }
@@ -85,7 +89,8 @@ pub async fn run(ctx: NodeContext, cfg: RecorderConfig) -> anyhow::Result<Record
     let writer = RecordingWriter::create(&cfg.out, options)
         .with_context(|| format!("cannot start recording {}", cfg.out.display()))?;
 
-    let mut inbox = ctx.inbox::<RawSample>().await?;
+    let upstreams: Vec<&str> = cfg.upstreams.iter().map(String::as_str).collect();
+    let mut inbox = ctx.inbox_following_all::<RawSample>(&upstreams).await?;
     for pattern in &cfg.topics {
         inbox.subscribe_raw(pattern, Queue::Fifo, |s| s).await?;
     }
