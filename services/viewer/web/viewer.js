@@ -104,7 +104,7 @@ const S = {
   imageVer: undefined,
   tables: {},                // JSON of the last rendered table contents, to skip redundant rebuilds
 };
-const show = { boxes: true, gt: true, mesh: true, points: true, trajectory: true };
+const show = { boxes: true, gt: true, mesh: true, points: true, trajectory: true, cutaway: true };
 const cam = { target: [0, 0, 1], az: -Math.PI / 2 - 0.6, el: Math.PI / 4, dist: 8, fov: 50 * Math.PI / 180, touched: false };
 let dirty = true;            // redraw requested
 
@@ -117,10 +117,14 @@ void main() {
   if (uRound > 0.5 && length(gl_PointCoord - vec2(0.5)) > 0.5) discard;
   gl_FragColor = vec4(vCol, 1.0);
 }`;
-const MESH_VS = `attribute vec3 aPos; attribute vec3 aNrm; uniform mat4 uMvp; varying vec3 vN;
-void main() { gl_Position = uMvp * vec4(aPos, 1.0); vN = aNrm; }`;
-const MESH_FS = `precision mediump float; varying vec3 vN; uniform vec3 uLight; uniform vec3 uColor;
+const MESH_VS = `attribute vec3 aPos; attribute vec3 aNrm; uniform mat4 uMvp; varying vec3 vN; varying vec3 vP;
+void main() { gl_Position = uMvp * vec4(aPos, 1.0); vN = aNrm; vP = aPos; }`;
+// Cutaway: surfaces whose normal (pointing into free space) faces away from the eye are not
+// drawn, so ceilings and the far sides of walls do not hide the room seen from above.
+const MESH_FS = `precision mediump float; varying vec3 vN; varying vec3 vP; uniform vec3 uLight; uniform vec3 uColor;
+uniform vec3 uEye; uniform float uCut;
 void main() {
+  if (uCut > 0.5 && dot(vN, uEye - vP) < 0.0) discard;
   float l = length(vN);
   float d = l > 1e-6 ? abs(dot(vN / l, uLight)) : 0.5;   // two-sided Lambert
   gl_FragColor = vec4(uColor * (0.35 + 0.65 * d), 1.0);
@@ -146,7 +150,7 @@ function initGL(cv) {
     const loc = (n) => gl.getUniformLocation(p, n);
     return { p, aPos: gl.getAttribLocation(p, 'aPos'), aCol: gl.getAttribLocation(p, 'aCol'),
       aNrm: gl.getAttribLocation(p, 'aNrm'), uMvp: loc('uMvp'), uSize: loc('uSize'), uRound: loc('uRound'),
-      uLight: loc('uLight'), uColor: loc('uColor') };
+      uLight: loc('uLight'), uColor: loc('uColor'), uEye: loc('uEye'), uCut: loc('uCut') };
   };
   try {
     const r = {
@@ -259,6 +263,8 @@ function render() {
     gl.uniformMatrix4fv(p.uMvp, false, mvp);
     gl.uniform3fv(p.uLight, norm([0.35, 0.25, 0.9]));
     gl.uniform3fv(p.uColor, [0.68, 0.74, 0.84]);
+    gl.uniform3fv(p.uEye, eyePos());
+    gl.uniform1f(p.uCut, show.cutaway ? 1 : 0);
     gl.enable(gl.POLYGON_OFFSET_FILL);
     gl.polygonOffset(1, 1);
     gl.bindBuffer(gl.ARRAY_BUFFER, m.vbuf);
