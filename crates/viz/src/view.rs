@@ -611,10 +611,10 @@ impl SceneView {
     }
 
     fn apply_mesh(&mut self, m: &v1::Mesh) -> Result<(), String> {
-        if m.vertices.len() % 3 != 0 {
+        if !m.vertices.len().is_multiple_of(3) {
             return Err(format!("mesh with {} vertex coordinates", m.vertices.len()));
         }
-        if m.indices.len() % 3 != 0 {
+        if !m.indices.len().is_multiple_of(3) {
             return Err(format!("mesh with {} indices", m.indices.len()));
         }
         let nv = (m.vertices.len() / 3) as u32;

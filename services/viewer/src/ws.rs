@@ -2,7 +2,7 @@
 //!
 //! The channel table is fixed ([`Channel::ALL`]), advertised to every client when it connects,
 //! with the protobuf FileDescriptorSet of each Foxglove schema. Publishing never waits for a
-//! client: each client has its own bounded queue and, when it is full, the oldest message is
+//! client: each client has its own bounded queue (messages and bytes) and, when it is full, the oldest message is
 //! dropped and counted (per client, in total and in the node's stats). A client that subscribes to
 //! a channel is sent the channel's current message at once (made from the scene view then), so a
 //! client that joins late sees the current scene without waiting for the next update; channels
@@ -29,6 +29,9 @@ use tokio_util::sync::CancellationToken;
 pub const SUBPROTOCOL: &str = "foxglove.websocket.v1";
 /// Opcode of a binary message-data frame.
 const OP_MESSAGE_DATA: u8 = 0x01;
+/// Bytes queued per client at most (with the message count bound): meshes and point clouds are
+/// megabytes each.
+pub const MAX_QUEUED_BYTES: usize = 64 << 20;
 /// Stats key under which client drops are counted.
 pub const STATS_TOPIC: &str = "foxglove";
 
@@ -56,6 +59,8 @@ struct Client {
     /// channel -> subscription id
     subscriptions: Mutex<HashMap<Channel, u32>>,
     queue: Mutex<VecDeque<Queued>>,
+    /// Payload bytes in `queue`.
+    queued_bytes: std::sync::atomic::AtomicUsize,
     wake: Notify,
     dropped: AtomicU64,
 }
@@ -140,14 +145,21 @@ impl Hub {
 
     fn enqueue(&self, c: &Client, item: Queued) {
         let mut q = lock(&c.queue);
-        while q.len() >= self.backlog {
-            q.pop_front();
+        let size = item.data.len();
+        while !q.is_empty()
+            && (q.len() >= self.backlog
+                || c.queued_bytes.load(Ordering::Relaxed) + size > MAX_QUEUED_BYTES)
+        {
+            if let Some(old) = q.pop_front() {
+                c.queued_bytes.fetch_sub(old.data.len(), Ordering::Relaxed);
+            }
             c.dropped.fetch_add(1, Ordering::Relaxed);
             self.dropped.fetch_add(1, Ordering::Relaxed);
             if let Some(s) = &self.stats {
                 s.count(STATS_TOPIC, Event::Dropped, 0);
             }
         }
+        c.queued_bytes.fetch_add(size, Ordering::Relaxed);
         q.push_back(item);
         drop(q);
         c.wake.notify_one();
@@ -271,6 +283,7 @@ async fn serve_client(
         peer,
         subscriptions: Mutex::new(HashMap::new()),
         queue: Mutex::new(VecDeque::new()),
+        queued_bytes: std::sync::atomic::AtomicUsize::new(0),
         wake: Notify::new(),
         dropped: AtomicU64::new(0),
     });
@@ -320,7 +333,13 @@ where
             },
             _ = client.wake.notified() => {
                 loop {
-                    let batch: Vec<Queued> = lock(&client.queue).drain(..).collect();
+                    let batch: Vec<Queued> = {
+                        let mut q = lock(&client.queue);
+                        let batch: Vec<Queued> = q.drain(..).collect();
+                        let bytes: usize = batch.iter().map(|q| q.data.len()).sum();
+                        client.queued_bytes.fetch_sub(bytes, Ordering::Relaxed);
+                        batch
+                    };
                     if batch.is_empty() {
                         break;
                     }
@@ -377,7 +396,15 @@ fn handle_control(hub: &Hub, client: &Client, text: &str) -> Option<Message> {
                 .unwrap_or_default();
             lock(&client.subscriptions).retain(|_, sub| !ids.contains(sub));
             let mut q = lock(&client.queue);
-            q.retain(|item| !ids.contains(&item.subscription));
+            q.retain(|item| {
+                let keep = !ids.contains(&item.subscription);
+                if !keep {
+                    client
+                        .queued_bytes
+                        .fetch_sub(item.data.len(), Ordering::Relaxed);
+                }
+                keep
+            });
             None
         }
         Some(op) => Some(status(1, &format!("operation {op} is not supported"))),

@@ -47,7 +47,7 @@ impl FoxClient {
         );
         let mut channels = HashMap::new();
         let mut got_info = false;
-        while !(got_info && !channels.is_empty()) {
+        while !got_info || channels.is_empty() {
             let msg = tokio::time::timeout(T, ws.next())
                 .await
                 .unwrap()
