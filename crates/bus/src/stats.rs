@@ -105,6 +105,16 @@ impl NodeStats {
         topics.get(topic).copied().unwrap_or_default()
     }
 
+    /// Messages dropped on the topics `which` accepts.
+    pub fn dropped_on(&self, which: impl Fn(&str) -> bool) -> u64 {
+        let topics = self.topics.lock().unwrap_or_else(|p| p.into_inner());
+        topics
+            .iter()
+            .filter(|(t, _)| which(t))
+            .map(|(_, c)| c.dropped)
+            .sum()
+    }
+
     /// Totals (received, published, dropped, decode errors, rejected).
     pub fn totals(&self) -> [u64; 5] {
         [

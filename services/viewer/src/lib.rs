@@ -94,8 +94,11 @@ impl Shared {
     fn counters(&self) -> ServerCounters {
         ServerCounters {
             clients: self.hub.clients(),
-            // every drop: input queues and Foxglove clients
-            dropped: self.stats.totals()[2],
+            // data lost to a full queue: the viewer's inputs and its Foxglove clients (clock
+            // ticks superseded by newer ones are not data)
+            dropped: self
+                .stats
+                .dropped_on(|t| !t.starts_with(egovox_proto::topics::REPLAY_CLOCK)),
         }
     }
 }
