@@ -285,9 +285,13 @@ fn apply(
     log_time_ns: Option<u64>,
 ) {
     let wall = egovox_bus::wall_clock_ns();
-    let log = log_time_ns.unwrap_or(wall.max(0) as u64);
     let hub = &shared.hub;
-    let (out, bad) = shared.lock().apply_for(input, log, wall, |c| hub.wants(c));
+    let mut emitter = shared.lock();
+    // Inputs without a log time (queryable replies) keep the stream's time base: a client must
+    // never see one channel jump between wall-clock and recording time.
+    let log = log_time_ns.unwrap_or(emitter.last_log_ns());
+    let (out, bad) = emitter.apply_for(input, log, wall, |c| hub.wants(c));
+    drop(emitter);
     summary.applied += 1;
     for reason in &bad {
         ctx.reject(topic, reason);

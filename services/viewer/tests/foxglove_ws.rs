@@ -333,10 +333,14 @@ async fn scene_update_matches_the_tracker_and_late_clients_get_it_at_once() {
     b.subscribe(8, "/gt/obbs").await;
     let mut seen = HashMap::new();
     while seen.len() < 2 {
-        let (sub, _, data) = b
+        let (sub, ts, data) = b
             .next_data(T)
             .await
             .expect("late client gets the scene at once");
+        assert!(
+            ts <= 8 * 500_000_000,
+            "snapshot stamped {ts} ns, outside the stream's log times"
+        );
         seen.insert(sub, fg::SceneUpdate::decode(data.as_slice()).unwrap());
     }
     let late = entities(&seen[&7]);
