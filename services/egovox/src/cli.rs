@@ -27,6 +27,10 @@ pub enum Command {
     Record(RecordArgs),
     /// Serve the live scene to Foxglove and on a web page (the viewer node).
     View(ViewArgs),
+    /// A zenoh router inside egovox: the hub containers and remote nodes connect to.
+    Router(RouterArgs),
+    /// Exit 0 when the named nodes are alive on the bus (liveliness tokens), 1 otherwise.
+    Health(HealthArgs),
     /// Run one node as its own process.
     Node {
         #[command(subcommand)]
@@ -532,6 +536,39 @@ impl ViewerAddrs {
             stop_on_eos: false,
         }
     }
+}
+
+/// Flags of `egovox router`.
+#[derive(Args, Debug, Clone)]
+pub struct RouterArgs {
+    /// Endpoints to listen on (repeatable); default tcp/127.0.0.1:7447.
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// Other routers to connect to (repeatable).
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// zenoh JSON5 configuration file (TLS, access control, ...); the flags apply on top.
+    #[arg(long)]
+    pub zenoh_config: Option<PathBuf>,
+    /// Key prefix of the router's own health and stats topics.
+    #[arg(long, default_value = "egovox")]
+    pub namespace: String,
+    /// Node name (health/{name}, stats/{name}).
+    #[arg(long, default_value = "router")]
+    pub name: String,
+}
+
+/// Flags of `egovox health`.
+#[derive(Args, Debug, Clone)]
+pub struct HealthArgs {
+    /// Nodes that must be alive.
+    #[arg(required = true)]
+    pub nodes: Vec<String>,
+    /// Seconds to wait for their liveliness tokens.
+    #[arg(long, default_value_t = 3.0)]
+    pub timeout: f64,
+    #[command(flatten)]
+    pub bus: BusArgs,
 }
 
 /// Flags of `egovox view`.

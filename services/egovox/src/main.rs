@@ -63,6 +63,24 @@ async fn dispatch(cmd: Command) -> anyhow::Result<()> {
         Command::Replay(a) => run_node(NodeCommand::Replayer(a)).await,
         Command::Record(a) => run_node(NodeCommand::Recorder(a)).await,
         Command::View(a) => run_node(NodeCommand::Viewer(a)).await,
+        Command::Router(a) => run_router(a).await,
+        Command::Health(a) => {
+            let bus = Bus::open(&a.bus.to_config()).await?;
+            let r = bus
+                .wait_for_nodes(&a.nodes, Duration::from_secs_f64(a.timeout.max(0.0)))
+                .await;
+            close(bus).await;
+            match r {
+                Ok(()) => {
+                    println!("alive: {}", a.nodes.join(", "));
+                    Ok(())
+                }
+                Err(e) => {
+                    eprintln!("not healthy: {e}");
+                    std::process::exit(1);
+                }
+            }
+        }
         Command::Node { node } => run_node(node).await,
         Command::Inspect { recording, json } => {
             let report = egovox_recording::inspect(&recording)?;
@@ -380,6 +398,39 @@ async fn run_node(node: NodeCommand) -> anyhow::Result<()> {
             close(bus).await;
         }
     }
+    Ok(())
+}
+
+/// `egovox router`: zenoh in router mode, with its own liveliness token and stats, until a signal.
+async fn run_router(a: cli::RouterArgs) -> anyhow::Result<()> {
+    let listen = if a.listen.is_empty() {
+        vec!["tcp/127.0.0.1:7447".to_string()]
+    } else {
+        a.listen.clone()
+    };
+    let cfg = egovox_bus::BusConfig {
+        namespace: a.namespace.clone(),
+        mode: egovox_bus::SessionMode::Router,
+        connect: a.connect.clone(),
+        listen: listen.clone(),
+        config_file: a.zenoh_config.clone(),
+        multicast_scouting: false,
+        shared_memory: false,
+    };
+    let bus = Bus::open(&cfg).await?;
+    let shutdown = egovox_bus::ShutdownToken::new();
+    egovox_bus::shutdown_on_signals(shutdown.clone());
+    let ctx = NodeContext::new(&bus, &a.name, egovox_bus::Pace::Realtime, shutdown.clone()).await?;
+    ctx.announce().await?;
+    println!(
+        "router {} listening on {} (zenoh id {})",
+        a.name,
+        listen.join(", "),
+        bus.session().zid()
+    );
+    shutdown.cancelled().await;
+    ctx.close().await;
+    close(bus).await;
     Ok(())
 }
 
