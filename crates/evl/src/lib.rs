@@ -13,6 +13,7 @@ pub mod data;
 pub mod dpt;
 pub mod eval;
 pub mod fixtures;
+pub mod flops;
 pub mod lifter;
 pub mod live;
 pub mod net3d;
