@@ -116,6 +116,16 @@ impl BusConfig {
             // that fire together (plus their clock ticks) whenever the TX task is late by 1 ms.
             set(&mut cfg, "transport/link/tx/queue/size/data", "16".into())?;
         }
+        if self.config_file.is_none() && self.mode == SessionMode::Client {
+            // A client started before its router (containers come up in any order) waits for
+            // it instead of failing at once; once connected, zenoh reconnects by itself.
+            set(
+                &mut cfg,
+                "connect/timeout_ms",
+                CLIENT_CONNECT_TIMEOUT_MS.to_string(),
+            )?;
+            set(&mut cfg, "connect/exit_on_failure", "true".into())?;
+        }
         if self.shared_memory {
             set(&mut cfg, "transport/shared_memory/enabled", "true".into())?;
         } else if self.config_file.is_none() {
@@ -124,6 +134,9 @@ impl BusConfig {
         Ok(cfg)
     }
 }
+
+/// How long a client waits for its router at start (ms).
+pub const CLIENT_CONNECT_TIMEOUT_MS: u64 = 30_000;
 
 fn json_list(items: &[String]) -> String {
     let quoted: Vec<String> = items.iter().map(|s| format!("{s:?}")).collect();
