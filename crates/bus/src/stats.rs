@@ -43,6 +43,8 @@ pub struct NodeStats {
     topics: Mutex<BTreeMap<String, TopicCounters>>,
     latencies_ms: Mutex<Vec<f64>>,
     last_warn: Mutex<BTreeMap<String, (Instant, u64)>>,
+    /// Node-specific counters, published as `NodeStatus.detail` (`key=value`, comma-separated).
+    detail: Mutex<BTreeMap<String, u64>>,
 }
 
 impl NodeStats {
@@ -59,6 +61,7 @@ impl NodeStats {
             topics: Mutex::new(BTreeMap::new()),
             latencies_ms: Mutex::new(Vec::new()),
             last_warn: Mutex::new(BTreeMap::new()),
+            detail: Mutex::new(BTreeMap::new()),
         }
     }
 
@@ -113,6 +116,23 @@ impl NodeStats {
             .filter(|(t, _)| which(t))
             .map(|(_, c)| c.dropped)
             .sum()
+    }
+
+    /// Adds `n` to the node-specific counter `key` (e.g. the tracker's `missed_snippets`),
+    /// published in `NodeStatus.detail` as `key=value` pairs.
+    pub fn add_detail(&self, key: &str, n: u64) {
+        *self
+            .detail
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .entry(key.to_string())
+            .or_default() += n;
+    }
+
+    /// A node-specific counter (0 when never added to).
+    pub fn detail(&self, key: &str) -> u64 {
+        let d = self.detail.lock().unwrap_or_else(|p| p.into_inner());
+        d.get(key).copied().unwrap_or(0)
     }
 
     /// Totals (received, published, dropped, decode errors, rejected).
@@ -192,7 +212,13 @@ impl NodeStats {
                     bytes: c.bytes,
                 })
                 .collect(),
-            detail: String::new(),
+            detail: {
+                let d = self.detail.lock().unwrap_or_else(|p| p.into_inner());
+                d.iter()
+                    .map(|(k, v)| format!("{k}={v}"))
+                    .collect::<Vec<_>>()
+                    .join(",")
+            },
         }
     }
 }

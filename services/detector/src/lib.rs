@@ -157,7 +157,13 @@ pub async fn run(ctx: NodeContext, cfg: DetectorNodeConfig) -> anyhow::Result<De
         let msg = v1::Boxes {
             header: Some(v1::Header {
                 stamp_ns: stamp,
-                seq: summary.volumes,
+                // the snippet's number from the lifter, so consumers can count missed snippets
+                seq: vol
+                    .header
+                    .as_ref()
+                    .map(|h| h.seq)
+                    .filter(|&s| s > 0)
+                    .unwrap_or(summary.volumes),
                 recording_id: vol
                     .header
                     .as_ref()

@@ -193,7 +193,7 @@ pub async fn run(ctx: NodeContext, cfg: LifterNodeConfig) -> anyhow::Result<Lift
                 let spec = grid_spec(&grid)?;
                 let header = v1::Header {
                     stamp_ns: now,
-                    seq: summary.volumes,
+                    seq: summary.volumes + 1, // snippet number, from 1
                     recording_id: msg
                         .header
                         .as_ref()

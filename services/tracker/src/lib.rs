@@ -53,6 +53,8 @@ pub struct TrackerSummary {
     pub rejected_messages: u64,
     /// Tracks restored from the snapshot at start.
     pub restored_tracks: usize,
+    /// Snippets numbered by the lifter that never arrived (gaps in `pred/obbs` header seq).
+    pub missed_snippets: u64,
     /// The last published scene.
     pub scene: v1::Boxes,
 }
@@ -167,6 +169,7 @@ pub async fn run(ctx: NodeContext, cfg: TrackerNodeConfig) -> anyhow::Result<Tra
 
     let mut since_snapshot = 0u64;
     let mut ended = false;
+    let mut last_snippet: Option<u64> = None;
     while let Some(input) = inbox.next().await {
         let received = match input {
             Input::Message(m) => m,
@@ -182,6 +185,24 @@ pub async fn run(ctx: NodeContext, cfg: TrackerNodeConfig) -> anyhow::Result<Tra
             ctx.reject(topics::PRED_OBBS, "message without header");
             continue;
         };
+        // Snippets are numbered by the lifter: a jump means snippets that never reached the
+        // tracker (a detector down or overloaded). A number going back is a new lifter run.
+        let snippet = msg.header.as_ref().map_or(0, |h| h.seq);
+        if let Some(last) = last_snippet
+            && snippet > last + 1
+        {
+            let missed = snippet - last - 1;
+            summary.missed_snippets += missed;
+            ctx.stats().add_detail("missed_snippets", missed);
+            tracing::warn!(
+                missed,
+                after = last,
+                "snippets missing upstream of the tracker"
+            );
+        }
+        if snippet > 0 {
+            last_snippet = Some(snippet);
+        }
         let (dets, bad) = detections(&msg, num_classes);
         for reason in &bad {
             ctx.reject(topics::PRED_OBBS, reason);
