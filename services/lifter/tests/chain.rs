@@ -132,6 +132,7 @@ async fn lockstep_chain_lifts_detects_tracks_and_fuses_every_snippet() {
         t.updates, 5,
         "the tracker saw every snippet before the end of stream"
     );
+    assert_eq!(t.missed_snippets, 0, "lockstep loses no snippet");
     assert_eq!(f.fused, 5, "the fuser saw every occupancy volume");
     assert_eq!(d.boxes, 5 * 16);
     assert!(!f.mesh.vertices.is_empty() || f.fused == 5);
