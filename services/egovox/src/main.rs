@@ -403,10 +403,13 @@ async fn run_node(node: NodeCommand) -> anyhow::Result<()> {
 
 /// `egovox router`: zenoh in router mode, with its own liveliness token and stats, until a signal.
 async fn run_router(a: cli::RouterArgs) -> anyhow::Result<()> {
-    let listen = if a.listen.is_empty() {
-        vec!["tcp/127.0.0.1:7447".to_string()]
-    } else {
+    // Flags win; then the config file's endpoints; loopback 7447 when neither says.
+    let listen = if !a.listen.is_empty() {
         a.listen.clone()
+    } else if a.zenoh_config.is_some() {
+        Vec::new()
+    } else {
+        vec!["tcp/127.0.0.1:7447".to_string()]
     };
     let cfg = egovox_bus::BusConfig {
         namespace: a.namespace.clone(),
@@ -422,10 +425,14 @@ async fn run_router(a: cli::RouterArgs) -> anyhow::Result<()> {
     egovox_bus::shutdown_on_signals(shutdown.clone());
     let ctx = NodeContext::new(&bus, &a.name, egovox_bus::Pace::Realtime, shutdown.clone()).await?;
     ctx.announce().await?;
+    let shown = if listen.is_empty() {
+        "the endpoints of the config file".to_string()
+    } else {
+        listen.join(", ")
+    };
     println!(
-        "router {} listening on {} (zenoh id {})",
+        "router {} listening on {shown} (zenoh id {})",
         a.name,
-        listen.join(", "),
         bus.session().zid()
     );
     shutdown.cancelled().await;
