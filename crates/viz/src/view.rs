@@ -20,6 +20,8 @@ const TRAJECTORY_STEP_M: f64 = 0.02;
 const TRAJECTORY_MAX: usize = 50_000;
 /// Most semi-dense points kept (distinct uids); later new uids are ignored and counted.
 pub const POINTS_MAX: usize = 400_000;
+/// Most points one message may carry (an Aria frame observes a few thousand).
+pub const POINTS_PER_MESSAGE_MAX: usize = 1_000_000;
 /// Far plane of the drawn camera frustum (m).
 const FRUSTUM_DEPTH_M: f64 = 0.6;
 /// RGB arrivals remembered for the snippet latency (a snippet ends at one of them).
@@ -584,6 +586,11 @@ impl SceneView {
 
     fn apply_points(&mut self, p: &v1::PointObservations) -> Result<(), String> {
         let n = p.uid.len();
+        if n > POINTS_PER_MESSAGE_MAX {
+            return Err(format!(
+                "{n} points in one message (at most {POINTS_PER_MESSAGE_MAX})"
+            ));
+        }
         if p.xyz_world.len() != 3 * n {
             return Err(format!(
                 "{} uids but {} coordinates (3 per point expected)",
@@ -921,6 +928,9 @@ mod tests {
         assert_eq!(bad.len(), 1);
         let (_, bad) = v.apply(ViewInput::Points(p(vec![4, 5], vec![0., 0., 0.])), 0);
         assert_eq!(bad.len(), 1);
+        let n = POINTS_PER_MESSAGE_MAX + 1;
+        let (_, bad) = v.apply(ViewInput::Points(p(vec![7; n], vec![0.0; 3 * n])), 0);
+        assert!(bad[0].contains("points in one message"), "{bad:?}");
         assert_eq!(v.points().len(), 3);
     }
 

@@ -51,6 +51,10 @@ impl LifterNodeConfig {
     }
 }
 
+/// Most semi-dense points one `PointObservations` message may carry (an Aria frame observes a
+/// few thousand); larger messages are rejected before any work is done on them.
+pub const MAX_POINTS_PER_MESSAGE: usize = 1_000_000;
+
 /// What the lifter did, returned when it stops.
 #[derive(Debug, Clone, Default)]
 pub struct LifterSummary {
@@ -119,6 +123,15 @@ pub async fn run(ctx: NodeContext, cfg: LifterNodeConfig) -> anyhow::Result<Lift
                     ctx.reject(topics::POINTS, "points without header");
                     continue;
                 };
+                if p.xyz_world.len() > 3 * MAX_POINTS_PER_MESSAGE {
+                    summary.rejected += 1;
+                    let n = p.xyz_world.len() / 3;
+                    ctx.reject(
+                        topics::POINTS,
+                        &format!("{n} points in one message (at most {MAX_POINTS_PER_MESSAGE})"),
+                    );
+                    continue;
+                }
                 if p.xyz_world.len() % 3 != 0 {
                     summary.rejected += 1;
                     ctx.reject(topics::POINTS, "xyz_world is not a multiple of 3");
