@@ -8,7 +8,6 @@ mod common;
 use std::time::{Duration, Instant};
 
 use common::*;
-use egovox_bus::{Bus, BusConfig, SessionMode};
 use egovox_proto::{topics, v1};
 
 fn detail(status: &v1::NodeStatus, key: &str) -> u64 {
@@ -27,12 +26,7 @@ async fn killed_detector_restarts_and_missed_snippets_are_counted() {
     let ns = unique_namespace("detkill");
     let port = free_port();
     let ep = endpoint(port);
-    let mut router = Proc::spawn(
-        "router",
-        dir.path(),
-        &["router", "--listen", &ep, "--namespace", &ns],
-    );
-    router.wait_listening(port, STEP_TIMEOUT).await.unwrap();
+    let mut router = start_router(dir.path(), "router", &ns, port).await;
     let client = [
         "--mode",
         "client",
@@ -85,18 +79,7 @@ async fn killed_detector_restarts_and_missed_snippets_are_counted() {
         ]),
     );
 
-    let bus = within(
-        STEP_TIMEOUT,
-        "the test's client session",
-        Bus::open(&BusConfig {
-            namespace: ns.clone(),
-            mode: SessionMode::Client,
-            connect: vec![ep.clone()],
-            ..Default::default()
-        }),
-    )
-    .await
-    .unwrap();
+    let bus = router_client(&ns, port).await;
     let preds = bus
         .session()
         .declare_subscriber(bus.key(topics::PRED_OBBS))

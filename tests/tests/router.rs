@@ -7,32 +7,7 @@ mod common;
 use std::time::Duration;
 
 use common::*;
-use egovox_bus::{Bus, BusConfig, SessionMode};
 use egovox_proto::{topics, v1};
-
-async fn client(ns: &str, port: u16) -> Bus {
-    let cfg = BusConfig {
-        namespace: ns.to_string(),
-        mode: SessionMode::Client,
-        connect: vec![endpoint(port)],
-        ..Default::default()
-    };
-    within(
-        STEP_TIMEOUT,
-        "a client session to the router",
-        Bus::open(&cfg),
-    )
-    .await
-    .expect("client session")
-}
-
-fn start_router(dir: &std::path::Path, name: &str, ns: &str, port: u16) -> Proc {
-    Proc::spawn(
-        name,
-        dir,
-        &["router", "--listen", &endpoint(port), "--namespace", ns],
-    )
-}
 
 async fn healthy(dir: &std::path::Path, name: &str, ns: &str, port: u16, nodes: &[&str]) -> Proc {
     let ep = endpoint(port);
@@ -56,8 +31,7 @@ async fn clients_reach_each_other_through_the_router_and_survive_its_restart() {
     let dir = tempfile::tempdir().unwrap();
     let ns = unique_namespace("router");
     let port = free_port();
-    let mut router = start_router(dir.path(), "router1", &ns, port);
-    router.wait_listening(port, STEP_TIMEOUT).await.unwrap();
+    let mut router = start_router(dir.path(), "router1", &ns, port).await;
 
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let recording = root.join("recordings/demo.mcap");
@@ -106,7 +80,7 @@ async fn clients_reach_each_other_through_the_router_and_survive_its_restart() {
     h.expect_success(STEP_TIMEOUT).await;
 
     // The test, another client, receives the replayer's frames through the router.
-    let bus = client(&ns, port).await;
+    let bus = router_client(&ns, port).await;
     let frames = bus
         .session()
         .declare_subscriber(bus.key(&topics::camera_frame_topic("rgb")))
@@ -129,8 +103,7 @@ async fn clients_reach_each_other_through_the_router_and_survive_its_restart() {
     router.wait(STEP_TIMEOUT).await;
     tokio::time::sleep(Duration::from_millis(500)).await;
     while frames.try_recv().ok().flatten().is_some() {}
-    let mut router = start_router(dir.path(), "router2", &ns, port);
-    router.wait_listening(port, STEP_TIMEOUT).await.unwrap();
+    let mut router = start_router(dir.path(), "router2", &ns, port).await;
 
     // Every client comes back by itself: liveliness through the new router, data flowing.
     let mut h = healthy(

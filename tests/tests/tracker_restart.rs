@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 use std::time::Duration;
 
 use common::*;
-use egovox_bus::{Bus, BusConfig, Qos, SessionMode};
+use egovox_bus::{Bus, Qos};
 use egovox_proto::{topics, v1};
 
 fn boxes(k: i64) -> v1::Boxes {
@@ -98,12 +98,7 @@ async fn killed_tracker_restores_its_tracks_and_ids_from_the_snapshot() {
     let ns = unique_namespace("trackkill");
     let port = free_port();
     let ep = endpoint(port);
-    let mut router = Proc::spawn(
-        "router",
-        dir.path(),
-        &["router", "--listen", &ep, "--namespace", &ns],
-    );
-    router.wait_listening(port, STEP_TIMEOUT).await.unwrap();
+    let mut router = start_router(dir.path(), "router", &ns, port).await;
     let state = dir.path().join("tracker.json");
     let tracker_args = [
         "node",
@@ -122,14 +117,7 @@ async fn killed_tracker_restores_its_tracks_and_ids_from_the_snapshot() {
         &ns,
     ];
     let mut tracker = Proc::spawn("tracker1", dir.path(), &tracker_args);
-    let bus = Bus::open(&BusConfig {
-        namespace: ns.clone(),
-        mode: SessionMode::Client,
-        connect: vec![ep.clone()],
-        ..Default::default()
-    })
-    .await
-    .unwrap();
+    let bus = router_client(&ns, port).await;
     bus.wait_for_nodes(&["tracker".to_string()], STEP_TIMEOUT)
         .await
         .unwrap();

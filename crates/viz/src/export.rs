@@ -99,34 +99,32 @@ pub fn export_foxglove(input: &Path, output: &Path) -> Result<ExportSummary, Exp
                 ),
             );
         }
-        for e in out {
-            writer.write(
-                e.channel.topic(),
-                &names[&e.channel],
-                e.log_time_ns,
-                e.log_time_ns,
-                &e.data,
-            )?;
-            *summary
-                .written
-                .entry(e.channel.topic().to_string())
-                .or_default() += 1;
-        }
+        write_all(&mut writer, &names, &mut summary, out)?;
     }
-    for e in emitter.flush(last_log) {
+    let rest = emitter.flush(last_log);
+    write_all(&mut writer, &names, &mut summary, rest)?;
+    summary.final_tracks = emitter.view().boxes().len();
+    writer.finish()?;
+    Ok(summary)
+}
+
+/// Writes Foxglove messages at their log times and counts them per topic.
+fn write_all(
+    writer: &mut RecordingWriter,
+    names: &BTreeMap<Channel, String>,
+    summary: &mut ExportSummary,
+    messages: Vec<crate::Emitted>,
+) -> Result<(), ExportError> {
+    for e in messages {
+        let topic = e.channel.topic();
         writer.write(
-            e.channel.topic(),
+            topic,
             &names[&e.channel],
             e.log_time_ns,
             e.log_time_ns,
             &e.data,
         )?;
-        *summary
-            .written
-            .entry(e.channel.topic().to_string())
-            .or_default() += 1;
+        *summary.written.entry(topic.to_string()).or_default() += 1;
     }
-    summary.final_tracks = emitter.view().boxes().len();
-    writer.finish()?;
-    Ok(summary)
+    Ok(())
 }

@@ -16,7 +16,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant, SystemTime};
 
-use egovox_bus::{Bus, BusConfig, NodeStats, Publisher, Qos, RawPublisher};
+use egovox_bus::{Bus, BusConfig, NodeStats, Publisher, Qos, RawPublisher, SessionMode};
 use egovox_proto::Named;
 use egovox_recording::{RecordedMessage, RecordingReader};
 
@@ -821,4 +821,39 @@ impl Peer {
     pub async fn close(self) {
         let _ = self.bus.session().close().await;
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+// A router and its clients
+// ---------------------------------------------------------------------------------------------
+
+/// Starts `egovox router` on loopback `port` under namespace `ns` and waits until it listens.
+pub async fn start_router(log_dir: &Path, name: &str, ns: &str, port: u16) -> Proc {
+    let mut router = Proc::spawn(
+        name,
+        log_dir,
+        &["router", "--listen", &endpoint(port), "--namespace", ns],
+    );
+    router
+        .wait_listening(port, STEP_TIMEOUT)
+        .await
+        .unwrap_or_else(|logs| panic!("router did not start:\n{logs}"));
+    router
+}
+
+/// A zenoh client session of the test, connected only to the router on `port`.
+pub async fn router_client(ns: &str, port: u16) -> Bus {
+    let cfg = BusConfig {
+        namespace: ns.to_string(),
+        mode: SessionMode::Client,
+        connect: vec![endpoint(port)],
+        ..Default::default()
+    };
+    within(
+        STEP_TIMEOUT,
+        "a client session to the router",
+        Bus::open(&cfg),
+    )
+    .await
+    .unwrap_or_else(|e| panic!("cannot open a client session to port {port}: {e}"))
 }
