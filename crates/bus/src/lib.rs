@@ -14,8 +14,8 @@ mod inbox;
 mod stats;
 
 use std::marker::PhantomData;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicI32, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use egovox_proto::{Message, Named, topics, v1};
@@ -26,7 +26,7 @@ use zenoh::qos::{CongestionControl, Priority};
 
 pub use config::{BusConfig, SessionMode};
 pub use inbox::{Inbox, Input, RawSample, Received};
-pub use stats::{Event, NodeStats, TopicCounters};
+pub use stats::{Event, LatencyHistogram, NodeStats, TopicCounters};
 pub use tokio_util::sync::CancellationToken as ShutdownToken;
 
 /// Errors of the bus layer.
@@ -169,6 +169,9 @@ impl Meta {
 pub struct Bus {
     session: zenoh::Session,
     namespace: Arc<str>,
+    /// Statistics of the nodes made on this bus handle (its clones included), for whoever runs
+    /// them in one process and watches them there (the soak).
+    local_nodes: Arc<Mutex<Vec<Arc<NodeStats>>>>,
 }
 
 impl std::fmt::Debug for Bus {
@@ -181,6 +184,14 @@ impl std::fmt::Debug for Bus {
 }
 
 impl Bus {
+    /// Statistics of every node made on this handle (or a clone), in the order they were made.
+    pub fn local_nodes(&self) -> Vec<Arc<NodeStats>> {
+        self.local_nodes
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone()
+    }
+
     /// Opens a session as configured.
     pub async fn open(cfg: &BusConfig) -> Result<Self, BusError> {
         let zcfg = cfg.to_zenoh()?;
@@ -189,6 +200,7 @@ impl Bus {
         Ok(Self {
             session,
             namespace: cfg.namespace.as_str().into(),
+            local_nodes: Default::default(),
         })
     }
 
@@ -197,6 +209,7 @@ impl Bus {
         Self {
             session,
             namespace: namespace.into(),
+            local_nodes: Default::default(),
         }
     }
 
@@ -474,6 +487,10 @@ impl NodeContext {
             )));
         }
         let stats = Arc::new(NodeStats::new(name));
+        bus.local_nodes
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .push(stats.clone());
         let progress = bus
             .publisher(
                 &topics::progress_topic(name),

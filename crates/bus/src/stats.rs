@@ -18,6 +18,124 @@ pub struct TopicCounters {
     pub bytes: u64,
 }
 
+/// Cumulative histogram of latencies in milliseconds over log-spaced buckets (16 per octave,
+/// 4.4 % wide, from 1 µs to about 30 min). Fixed size however many samples it holds, so a node can
+/// keep one for its whole life; the difference of two snapshots is the histogram of the samples
+/// in between ([`LatencyHistogram::since`]), which is how a soak gets per-window percentiles.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LatencyHistogram {
+    counts: Vec<u64>,
+    total: u64,
+    sum_ms: f64,
+    max_ms: f64,
+}
+
+impl Default for LatencyHistogram {
+    fn default() -> Self {
+        Self {
+            counts: vec![0; Self::BUCKETS],
+            total: 0,
+            sum_ms: 0.0,
+            max_ms: 0.0,
+        }
+    }
+}
+
+impl LatencyHistogram {
+    const PER_OCTAVE: f64 = 16.0;
+    /// Lower edge of bucket 1 (bucket 0 holds everything below, zero included).
+    const MIN_MS: f64 = 1e-3;
+    const BUCKETS: usize = 512;
+
+    /// Bucket of a sample; non-finite and negative samples count as 0.
+    fn bucket(ms: f64) -> usize {
+        if ms.is_nan() || ms < Self::MIN_MS {
+            return 0;
+        }
+        let b = 1.0 + ((ms / Self::MIN_MS).log2() * Self::PER_OCTAVE).floor();
+        (b as usize).min(Self::BUCKETS - 1)
+    }
+
+    /// Geometric centre of a bucket, the value a percentile reports.
+    fn centre(b: usize) -> f64 {
+        if b == 0 {
+            return 0.0;
+        }
+        Self::MIN_MS * ((b as f64 - 0.5) / Self::PER_OCTAVE).exp2()
+    }
+
+    /// Adds one sample (milliseconds).
+    pub fn record(&mut self, ms: f64) {
+        let ms = if ms.is_finite() { ms.max(0.0) } else { 0.0 };
+        self.counts[Self::bucket(ms)] += 1;
+        self.total += 1;
+        self.sum_ms += ms;
+        self.max_ms = self.max_ms.max(ms);
+    }
+
+    /// Number of samples.
+    pub fn count(&self) -> u64 {
+        self.total
+    }
+
+    /// Mean of the samples (0 when empty).
+    pub fn mean_ms(&self) -> f64 {
+        if self.total == 0 {
+            0.0
+        } else {
+            self.sum_ms / self.total as f64
+        }
+    }
+
+    /// Largest sample: exact for a histogram that was recorded into, the upper edge of the
+    /// highest non-empty bucket for a difference ([`Self::since`]).
+    pub fn max_ms(&self) -> f64 {
+        self.max_ms
+    }
+
+    /// The `q` quantile (0..=1), within one bucket (4.4 %); never above the maximum.
+    pub fn quantile(&self, q: f64) -> f64 {
+        if self.total == 0 {
+            return 0.0;
+        }
+        // The sample of rank ceil(q * n) (at least 1), as nearest-rank percentiles are defined.
+        let rank = ((q.clamp(0.0, 1.0) * self.total as f64).ceil() as u64).max(1);
+        if rank >= self.total {
+            return self.max_ms;
+        }
+        let mut seen = 0u64;
+        for (b, &c) in self.counts.iter().enumerate() {
+            seen += c;
+            if seen >= rank {
+                return Self::centre(b).min(self.max_ms);
+            }
+        }
+        self.max_ms
+    }
+
+    /// The samples recorded after `earlier` (a snapshot of this same histogram).
+    pub fn since(&self, earlier: &LatencyHistogram) -> LatencyHistogram {
+        let counts: Vec<u64> = self
+            .counts
+            .iter()
+            .zip(&earlier.counts)
+            .map(|(a, b)| a.saturating_sub(*b))
+            .collect();
+        let top = counts.iter().rposition(|&c| c > 0);
+        let max_ms = match top {
+            None => 0.0,
+            Some(0) => 0.0,
+            Some(b) => (Self::MIN_MS * (b as f64 / Self::PER_OCTAVE).exp2()).min(self.max_ms),
+        };
+        LatencyHistogram {
+            total: counts.iter().sum(),
+            counts,
+            sum_ms: (self.sum_ms - earlier.sum_ms).max(0.0),
+            max_ms,
+        }
+    }
+}
+
 /// What happened to a message, for [`NodeStats::count`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Event {
@@ -42,6 +160,8 @@ pub struct NodeStats {
     rejected: AtomicU64,
     topics: Mutex<BTreeMap<String, TopicCounters>>,
     latencies_ms: Mutex<Vec<f64>>,
+    /// Every latency since the node started (never drained).
+    latency_total: Mutex<LatencyHistogram>,
     last_warn: Mutex<BTreeMap<String, (Instant, u64)>>,
     /// Node-specific counters, published as `NodeStatus.detail` (`key=value`, comma-separated).
     detail: Mutex<BTreeMap<String, u64>>,
@@ -60,6 +180,7 @@ impl NodeStats {
             rejected: AtomicU64::new(0),
             topics: Mutex::new(BTreeMap::new()),
             latencies_ms: Mutex::new(Vec::new()),
+            latency_total: Mutex::new(LatencyHistogram::default()),
             last_warn: Mutex::new(BTreeMap::new()),
             detail: Mutex::new(BTreeMap::new()),
         }
@@ -96,10 +217,33 @@ impl NodeStats {
 
     /// Records how long processing one input took.
     pub fn record_latency(&self, d: Duration) {
-        let mut l = self.latencies_ms.lock().unwrap_or_else(|p| p.into_inner());
-        if l.len() < 100_000 {
-            l.push(d.as_secs_f64() * 1e3);
+        let ms = d.as_secs_f64() * 1e3;
+        {
+            let mut l = self.latencies_ms.lock().unwrap_or_else(|p| p.into_inner());
+            if l.len() < 100_000 {
+                l.push(ms);
+            }
         }
+        self.latency_total
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .record(ms);
+    }
+
+    /// Every processing latency since the node started.
+    pub fn latency_histogram(&self) -> LatencyHistogram {
+        self.latency_total
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone()
+    }
+
+    /// Counters of every topic this node has seen.
+    pub fn topics(&self) -> BTreeMap<String, TopicCounters> {
+        self.topics
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone()
     }
 
     /// Counters of one topic.
@@ -252,6 +396,43 @@ mod tests {
         assert!((snap.latency_max_ms - 100.0).abs() < 1e-6);
         // Drained: the next interval starts empty.
         assert_eq!(s.snapshot(v1::NodeState::Running, 1).latency_max_ms, 0.0);
+    }
+
+    #[test]
+    fn histogram_quantiles_and_windows() {
+        let mut h = LatencyHistogram::default();
+        assert_eq!((h.quantile(0.5), h.max_ms(), h.mean_ms()), (0.0, 0.0, 0.0));
+        for ms in 1..=1000 {
+            h.record(ms as f64);
+        }
+        // Within a bucket (4.4 %) of the exact nearest-rank values.
+        for (q, exact) in [(0.5, 500.0), (0.99, 990.0), (0.01, 10.0)] {
+            let got = h.quantile(q);
+            assert!((got / exact - 1.0).abs() < 0.045, "q {q}: {got} vs {exact}");
+        }
+        assert_eq!(h.quantile(1.0), 1000.0);
+        assert_eq!(h.max_ms(), 1000.0);
+        assert!((h.mean_ms() - 500.5).abs() < 1e-9);
+        // Zero, negative and non-finite samples land in the first bucket.
+        h.record(0.0);
+        h.record(-3.0);
+        h.record(f64::NAN);
+        assert_eq!(h.count(), 1003);
+
+        // A window: only what came after the snapshot.
+        let before = h.clone();
+        for _ in 0..10 {
+            h.record(5000.0);
+        }
+        let w = h.since(&before);
+        assert_eq!(w.count(), 10);
+        assert!((w.quantile(0.5) / 5000.0 - 1.0).abs() < 0.045);
+        assert!(w.max_ms() >= 5000.0 * 0.95 && w.max_ms() <= 5000.0);
+        assert!((w.mean_ms() - 5000.0).abs() < 1e-6);
+        assert_eq!(h.since(&h).count(), 0);
+        // The top bucket holds everything beyond its edge.
+        h.record(1e12);
+        assert_eq!(h.max_ms(), 1e12);
     }
 
     #[test]

@@ -168,7 +168,7 @@ pub async fn run(b: ValBench) -> anyhow::Result<()> {
         for (vi, v) in Variant::ALL.iter().enumerate() {
             let args = PipelineArgs {
                 recording: Some(mcap.clone()),
-                out: b.out.join("runs").join(&name).join(v.dir()),
+                out: Some(b.out.join("runs").join(&name).join(v.dir())),
                 pace: egovox_bus::Pace::Lockstep,
                 rate: 0.0,
                 no_record: true,
@@ -199,7 +199,11 @@ pub async fn run(b: ValBench) -> anyhow::Result<()> {
                     shm: false,
                 },
             };
-            let report = crate::demo::run_graph(args, false, true)
+            let opts = crate::demo::GraphOptions {
+                quiet: true,
+                ..Default::default()
+            };
+            let report = crate::demo::run_graph(args, opts)
                 .await
                 .with_context(|| format!("{} on {name}", v.name()))?;
             let snip = report["detection"]["snippet"]["map"].as_f64();

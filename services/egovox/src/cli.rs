@@ -47,6 +47,9 @@ pub enum Command {
     Run(PipelineArgs),
     /// Run the pipeline on the shipped recording with a live progress line and a final summary.
     Demo(PipelineArgs),
+    /// Loop a recording through the whole pipeline for a set time, sampling RSS, CPU, per-stage
+    /// latency and drops; writes DIR/soak.json and DIR/soak.png.
+    Soak(Box<crate::soak::SoakArgs>),
     /// Write a synthetic recording of frames with known content (for tests and samples).
     MakeRecording {
         #[arg(long)]
@@ -471,9 +474,10 @@ pub struct PipelineArgs {
     /// Recording to replay (default: the shipped recordings/sim-demo.mcap).
     #[arg(long)]
     pub recording: Option<PathBuf>,
-    /// Output folder (the recorded run goes to DIR/recording.mcap).
-    #[arg(long, default_value = "out/demo")]
-    pub out: PathBuf,
+    /// Output folder (the recorded run goes to DIR/recording.mcap); default out/demo (the soak:
+    /// out/soak).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
     #[arg(long, default_value = "realtime")]
     pub pace: Pace,
     /// Rate multiplier (0 = as fast as possible).

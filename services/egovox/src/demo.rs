@@ -18,13 +18,13 @@ use anyhow::{Context, bail};
 use egovox_bus::{Bus, NodeContext, ShutdownToken};
 use egovox_proto::{topics, v1};
 use egovox_recording::RecordingReader;
-use egovox_replayer::{ReplayHandle, ReplayerConfig};
+use egovox_replayer::{ReplayHandle, ReplayStatus, ReplayerConfig};
 
 use crate::cli::{PipelineArgs, SurfaceArg};
 
 /// The shipped default recording: `recordings/sim-demo.mcap` (a 60 s simulated scene) from the
 /// working directory, else from the source tree the binary was built from.
-fn default_recording() -> PathBuf {
+pub(crate) fn default_recording() -> PathBuf {
     let here = PathBuf::from("recordings/sim-demo.mcap");
     if here.exists() {
         return here;
@@ -41,29 +41,62 @@ macro_rules! say {
     };
 }
 
-/// `egovox run` / `egovox demo`: runs the graph and prints its summary.
-pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> {
-    run_graph(args, demo, false).await.map(|_| ())
+/// The topics the recorder of a run records by default: the data and what the chains make of it
+/// (not the lifted volumes: tens of MB each).
+const RECORDED: [&str; 4] = ["sensor/**", "gt/**", "pred/**", "scene/**"];
+
+/// Called about every 100 ms while the replay runs, with its status and the bus; returns true
+/// to end the replay there (as if the recording ended).
+pub type Monitor = Box<dyn FnMut(&ReplayStatus, &Bus) -> bool + Send>;
+
+/// How [`run_graph`] runs and what it prints.
+#[derive(Default)]
+pub struct GraphOptions {
+    /// The shipped recording when none is given, and a live progress line.
+    pub demo: bool,
+    /// Print nothing (the bench and the soak report themselves).
+    pub quiet: bool,
+    /// Start the recording over at its end until the monitor ends the replay.
+    pub looping: bool,
+    /// Topics the recorder records; None = [`RECORDED`].
+    pub record_topics: Option<Vec<String>>,
+    /// Where the run's files go when the command line names no `--out`.
+    pub default_out: Option<PathBuf>,
+    pub monitor: Option<Monitor>,
 }
 
-/// Runs the graph on a recording until its end; returns the evaluation report (with the
-/// runtime section). `demo` shows live progress; `quiet` prints nothing.
+/// `egovox run` / `egovox demo`: runs the graph and prints its summary.
+pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> {
+    let opts = GraphOptions {
+        demo,
+        ..Default::default()
+    };
+    run_graph(args, opts).await.map(|_| ())
+}
+
+/// Runs the graph on a recording until its end (or until the monitor ends a looping replay);
+/// returns the evaluation report (with the runtime section).
 pub async fn run_graph(
     args: PipelineArgs,
-    demo: bool,
-    quiet: bool,
+    mut opts: GraphOptions,
 ) -> anyhow::Result<serde_json::Value> {
+    let (demo, quiet) = (opts.demo, opts.quiet);
     let recording = match &args.recording {
         Some(r) => r.clone(),
         None if demo => default_recording(),
         None => bail!("egovox run needs --recording FILE"),
     };
+    let out_dir = args
+        .out
+        .clone()
+        .or_else(|| opts.default_out.clone())
+        .unwrap_or_else(|| PathBuf::from("out/demo"));
     if !recording.exists() {
         bail!("recording not found: {}", recording.display());
     }
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let out_file = args.out.join("recording.mcap");
+    std::fs::create_dir_all(&out_dir)
+        .with_context(|| format!("cannot create {}", out_dir.display()))?;
+    let out_file = out_dir.join("recording.mcap");
 
     let shutdown = ShutdownToken::new();
     egovox_bus::shutdown_on_signals(shutdown.clone());
@@ -197,6 +230,12 @@ pub async fn run_graph(
     if fuser.is_some() {
         ends.push("fuser".into());
     }
+    let record_topics = opts
+        .record_topics
+        .clone()
+        .unwrap_or_else(|| RECORDED.map(String::from).to_vec());
+    let recorded =
+        egovox_recording::TopicFilter::globs(&record_topics).context("the recorder's topics")?;
     let recorder = if args.no_record {
         None
     } else {
@@ -206,9 +245,7 @@ pub async fn run_graph(
         let cfg = egovox_recorder::RecorderConfig {
             out: out_file.clone(),
             stop_on_eos: true,
-            topics: ["sensor/**", "gt/**", "pred/**", "scene/**"]
-                .map(String::from)
-                .to_vec(),
+            topics: record_topics.clone(),
             upstreams: ends.clone(),
             ..Default::default()
         };
@@ -218,7 +255,7 @@ pub async fn run_graph(
     let evaluator = {
         let ctx = NodeContext::new(&bus, "evaluator", args.pace, shutdown.clone()).await?;
         let cfg = egovox_evaluator::EvaluatorConfig {
-            out_dir: Some(args.out.clone()),
+            out_dir: Some(out_dir.clone()),
             upstreams: ends,
             stop_on_eos: true,
             ..Default::default()
@@ -248,6 +285,7 @@ pub async fn run_graph(
         recording: recording.clone(),
         rate: args.rate,
         pace: args.pace,
+        looping: opts.looping,
         wait_for: sinks,
         ..Default::default()
     };
@@ -262,8 +300,16 @@ pub async fn run_graph(
     let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let bar = (demo && tty).then(|| progress_bar(&recording));
     let mut last_line = Instant::now();
+    let mut stopped = false;
     while !replayer.is_finished() {
         tokio::time::sleep(Duration::from_millis(100)).await;
+        if let Some(m) = opts.monitor.as_mut()
+            && !stopped
+            && m(&handle.status(), &bus)
+        {
+            handle.stop();
+            stopped = true;
+        }
         if !demo {
             continue;
         }
@@ -367,6 +413,7 @@ pub async fn run_graph(
         let lost: u64 = replay
             .per_topic
             .iter()
+            .filter(|(t, _)| recorded.matches(t))
             .map(|(t, n)| n.saturating_sub(r.per_topic.get(t).copied().unwrap_or(0)))
             .sum();
         say!(
@@ -391,7 +438,7 @@ pub async fn run_graph(
         say!(quiet, "  detections per snippet: {}", shown.join(" "));
     }
     if let Some(t) = &scene {
-        let path = args.out.join("scene_obbs.csv");
+        let path = out_dir.join("scene_obbs.csv");
         crate::write_scene_csv(&path, &t.scene)?;
         let mut per_class: std::collections::BTreeMap<&str, usize> = Default::default();
         for b in &t.scene.boxes {
@@ -426,7 +473,7 @@ pub async fn run_graph(
         serde_json::Value::Object(runtime),
     );
     let files =
-        egovox_evaluator::write_report(&args.out, &report, &eval.snippet_metrics, &eval.surface)?;
+        egovox_evaluator::write_report(&out_dir, &report, &eval.snippet_metrics, &eval.surface)?;
     if !quiet {
         print_metrics(&report);
     }
@@ -440,7 +487,7 @@ pub async fn run_graph(
             .join(", ")
     );
     if let Some(f) = &surface {
-        let path = args.out.join("mesh.ply");
+        let path = out_dir.join("mesh.ply");
         f.mesh
             .write_ply(&path, egovox_scene::PlyFormat::Binary)
             .with_context(|| format!("cannot write {}", path.display()))?;
@@ -461,7 +508,7 @@ pub async fn run_graph(
         );
     }
     if args.foxglove {
-        let path = args.out.join("foxglove.mcap");
+        let path = out_dir.join("foxglove.mcap");
         let s = egovox_viz::export_foxglove(&out_file, &path)
             .with_context(|| format!("exporting {} for Foxglove", out_file.display()))?;
         if !quiet {

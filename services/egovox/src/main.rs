@@ -10,6 +10,7 @@ mod demo;
 mod eval_cmd;
 mod import_cmd;
 mod sim_cmd;
+mod soak;
 mod train_cmd;
 
 use std::time::Duration;
@@ -93,6 +94,7 @@ async fn dispatch(cmd: Command) -> anyhow::Result<()> {
         }
         Command::Run(a) => demo::run_pipeline(a, false).await,
         Command::Demo(a) => demo::run_pipeline(a, true).await,
+        Command::Soak(a) => soak::run(*a).await,
         Command::MakeRecording {
             out,
             seconds,

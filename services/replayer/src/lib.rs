@@ -79,6 +79,8 @@ pub struct ReplayStatus {
     pub finished: bool,
     /// Realtime lateness of publications, milliseconds (p50, p99, max) so far.
     pub lateness_ms: [f64; 3],
+    /// Every realtime lateness so far (a fixed-size histogram, however long the replay runs).
+    pub lateness: egovox_bus::LatencyHistogram,
 }
 
 #[derive(Default)]
@@ -86,6 +88,8 @@ struct Control {
     status: ReplayStatus,
     steps: u64,
     seek_to: Option<u64>,
+    /// End the replay as if the recording ended (end of stream; sinks finish what they have).
+    stop: bool,
     /// Bumped on every command so the loop re-bases its clock.
     generation: u64,
 }
@@ -105,6 +109,14 @@ impl ReplayHandle {
 
     fn lock(&self) -> std::sync::MutexGuard<'_, Control> {
         self.control.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Ends the replay where it is, as at the end of the recording: the end of stream is
+    /// published and, in lockstep, the sinks' last marks are awaited. Used to end a looping
+    /// replay (the soak).
+    pub fn stop(&self) {
+        self.lock().stop = true;
+        self.wake.notify_one();
     }
 
     /// Applies a control command and returns the resulting state (what the queryable answers).
@@ -281,7 +293,7 @@ pub async fn run_with_handle(
     let mut loop_offset_ns = 0u64;
     let span_ns = win_end.min(last_ns + 1) - win_start;
     let mut per_topic: BTreeMap<String, u64> = BTreeMap::new();
-    let mut lateness = Vec::<f64>::new();
+    let mut lateness = egovox_bus::LatencyHistogram::default();
     let mut published = 0u64;
     let mut last_log_ns = 0u64;
     // Realtime clock base: (wall instant, log time) pairs re-based on every command.
@@ -320,11 +332,21 @@ pub async fn run_with_handle(
 
         // Control: pause / step / seek / rate.
         loop {
-            let (paused, steps, seek, generation, rate) = {
+            let (paused, steps, seek, generation, rate, stop) = {
                 let mut c = handle.lock();
                 let seek = c.seek_to.take();
-                (c.status.paused, c.steps, seek, c.generation, c.status.rate)
+                (
+                    c.status.paused,
+                    c.steps,
+                    seek,
+                    c.generation,
+                    c.status.rate,
+                    c.stop,
+                )
             };
+            if stop {
+                break 'outer;
+            }
             if let Some(t) = seek {
                 epoch += 1;
                 base = None;
@@ -357,7 +379,7 @@ pub async fn run_with_handle(
                         tokio::task::yield_now().await;
                     }
                     lateness
-                        .push(Instant::now().saturating_duration_since(due).as_secs_f64() * 1e3);
+                        .record(Instant::now().saturating_duration_since(due).as_secs_f64() * 1e3);
                 }
                 break;
             }
@@ -404,7 +426,8 @@ pub async fn run_with_handle(
         c.status.published = published;
         c.status.position_ns = msg.log_time_ns;
         if published.is_multiple_of(16) {
-            c.status.lateness_ms = percentiles(&mut lateness.clone());
+            c.status.lateness_ms = percentiles(&lateness);
+            c.status.lateness = lateness.clone();
         }
     }
     drop(rx);
@@ -431,11 +454,12 @@ pub async fn run_with_handle(
             _ = ctx.shutdown_token().cancelled() => {}
         }
     }
-    let [p50, p99, max] = percentiles(&mut lateness);
+    let [p50, p99, max] = percentiles(&lateness);
     {
         let mut c = handle.lock();
         c.status.finished = true;
         c.status.lateness_ms = [p50, p99, max];
+        c.status.lateness = lateness;
     }
     ctx.close().await;
     let summary = ReplaySummary {
@@ -505,13 +529,8 @@ fn read_loop(
     }
 }
 
-fn percentiles(v: &mut [f64]) -> [f64; 3] {
-    if v.is_empty() {
-        return [0.0; 3];
-    }
-    v.sort_by(f64::total_cmp);
-    let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
-    [at(0.5), at(0.99), v[v.len() - 1]]
+fn percentiles(h: &egovox_bus::LatencyHistogram) -> [f64; 3] {
+    [h.quantile(0.5), h.quantile(0.99), h.max_ms()]
 }
 
 /// Latest progress mark of every node, fed by a `progress/*` subscription.

@@ -1,0 +1,673 @@
+//! `egovox soak`: the whole pipeline on a looping recording for a set time, sampled every
+//! `--interval` (process RSS and CPU, each node's processing latency, drops, rejections and the
+//! replay's lateness), with a report at the end: DIR/soak.json and DIR/soak.png (RSS, CPU,
+//! per-stage p99 latency and drops over time) beside the run's usual report files.
+//!
+//! The nodes run in this process (as in `egovox run`), so RSS and CPU are the pipeline's. Every
+//! node's counters are read straight from its statistics; a message is *lost* when a node that
+//! subscribes to a topic received fewer messages on it than were published there, or dropped
+//! one from a latest-wins queue. In lockstep nothing may be lost; in realtime the queues drop
+//! what a stage cannot keep up with (superseded clock ticks among them), and the report says
+//! how much, per node and topic.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use clap::Args;
+use egovox_bus::{LatencyHistogram, NodeStats, Pace, TopicCounters};
+use egovox_replayer::ReplayStatus;
+use serde::Serialize;
+use serde_json::json;
+
+use crate::cli::PipelineArgs;
+use crate::demo::GraphOptions;
+
+/// Flags of `egovox soak`.
+#[derive(Args, Debug, Clone)]
+pub struct SoakArgs {
+    /// How long to run: seconds, or a number with s, m or h (90s, 5m, 1h).
+    #[arg(long, value_parser = parse_duration, default_value = "5m")]
+    pub duration: f64,
+    /// Seconds between samples.
+    #[arg(long, default_value = "10s", value_parser = parse_duration)]
+    pub interval: f64,
+    /// How long the pipeline warms up (caches, the fuser's grid and the tracker's scene fill
+    /// during the first pass): RSS growth is measured from the first sample after it.
+    #[arg(long, default_value = "60s", value_parser = parse_duration)]
+    pub warmup: f64,
+    /// Topics the recorder records during the soak (the whole data stream would be gigabytes
+    /// an hour); --no-record leaves the recorder out.
+    #[arg(long, num_args = 1.., default_values = ["pred/obbs", "scene/obbs"])]
+    pub record_topics: Vec<String>,
+    #[command(flatten)]
+    pub pipeline: PipelineArgs,
+}
+
+/// `90`, `90s`, `5m`, `1h`, `1.5h` -> seconds.
+pub fn parse_duration(s: &str) -> Result<f64, String> {
+    let s = s.trim();
+    let (num, unit) = match s.char_indices().find(|(_, c)| c.is_ascii_alphabetic()) {
+        Some((i, _)) => (&s[..i], &s[i..]),
+        None => (s, "s"),
+    };
+    let scale = match unit {
+        "ms" => 1e-3,
+        "s" => 1.0,
+        "m" | "min" => 60.0,
+        "h" => 3600.0,
+        _ => return Err(format!("unknown unit {unit:?} in {s:?} (use s, m or h)")),
+    };
+    let v: f64 = num
+        .trim()
+        .parse()
+        .map_err(|_| format!("not a duration: {s:?} (e.g. 90s, 5m, 1h)"))?;
+    if !v.is_finite() || v <= 0.0 {
+        return Err(format!("a duration must be positive, got {s:?}"));
+    }
+    Ok(v * scale)
+}
+
+/// Resident set size and CPU time of this process, from /proc/self.
+#[derive(Debug, Clone, Copy, Default)]
+struct ProcUsage {
+    rss_bytes: u64,
+    cpu_s: f64,
+    threads: u64,
+}
+
+fn proc_usage() -> ProcUsage {
+    let mut u = ProcUsage::default();
+    if let Ok(status) = std::fs::read_to_string("/proc/self/status") {
+        for line in status.lines() {
+            let mut f = line.split_whitespace();
+            match f.next() {
+                Some("VmRSS:") => {
+                    u.rss_bytes = f.next().and_then(|v| v.parse::<u64>().ok()).unwrap_or(0) * 1024
+                }
+                Some("Threads:") => u.threads = f.next().and_then(|v| v.parse().ok()).unwrap_or(0),
+                _ => {}
+            }
+        }
+    }
+    if let Ok(stat) = std::fs::read_to_string("/proc/self/stat") {
+        // The command name (field 2) may hold spaces: count fields after its closing ')'.
+        // utime and stime are fields 14 and 15, in clock ticks (USER_HZ, 100 on Linux).
+        if let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) {
+            let f: Vec<&str> = rest.split_whitespace().collect();
+            let ticks = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+            u.cpu_s = (ticks(11) + ticks(12)) / 100.0;
+        }
+    }
+    u
+}
+
+/// One node's counters and processing latency over one sampling window.
+#[derive(Debug, Clone, Serialize)]
+struct StageWindow {
+    inputs: u64,
+    p50_ms: f64,
+    p99_ms: f64,
+    max_ms: f64,
+    received: u64,
+    published: u64,
+    dropped: u64,
+    rejected: u64,
+    decode_errors: u64,
+}
+
+/// One sample of the soak.
+#[derive(Debug, Clone, Serialize)]
+struct Sample {
+    /// Seconds since the replay started.
+    t_s: f64,
+    /// Completed passes over the recording.
+    loops: u64,
+    /// Messages the replayer has published.
+    replayed: u64,
+    rss_mb: f64,
+    /// Highest RSS of the window (read every 100 ms): the working set's high-water mark,
+    /// steadier than one reading, which lands anywhere in a snippet's allocate-and-free cycle.
+    rss_peak_mb: f64,
+    /// CPU time over wall time in the window (1.0 = one core busy).
+    cpu_cores: f64,
+    threads: u64,
+    /// Replay lateness in the window (realtime pace), p99 ms.
+    lateness_p99_ms: f64,
+    stages: BTreeMap<String, StageWindow>,
+}
+
+/// Cumulative state of a node at the previous sample.
+struct NodeMark {
+    stats: Arc<NodeStats>,
+    latency: LatencyHistogram,
+    totals: [u64; 5],
+}
+
+struct Sampler {
+    started: Instant,
+    interval_s: f64,
+    duration_s: f64,
+    next_s: f64,
+    usage: ProcUsage,
+    usage_at: Instant,
+    lateness: LatencyHistogram,
+    nodes: Vec<NodeMark>,
+    samples: Vec<Sample>,
+    /// The replay's status at the last poll (the final sample, after the drain, uses it).
+    last: ReplayStatus,
+    /// Highest RSS since the last sample.
+    peak_rss: u64,
+}
+
+impl Sampler {
+    fn new(interval_s: f64, duration_s: f64) -> Self {
+        Self {
+            started: Instant::now(),
+            interval_s,
+            duration_s,
+            next_s: 0.0,
+            usage: proc_usage(),
+            usage_at: Instant::now(),
+            lateness: LatencyHistogram::default(),
+            nodes: Vec::new(),
+            samples: Vec::new(),
+            last: ReplayStatus::default(),
+            peak_rss: 0,
+        }
+    }
+
+    /// The monitor's body: samples when due; true once the duration is over.
+    fn poll(&mut self, status: &ReplayStatus, bus: &egovox_bus::Bus) -> bool {
+        self.last = status.clone();
+        if self.nodes.is_empty() {
+            // Every node exists once the replay runs; take them on the first call.
+            self.nodes = bus
+                .local_nodes()
+                .into_iter()
+                .map(|stats| NodeMark {
+                    latency: stats.latency_histogram(),
+                    totals: stats.totals(),
+                    stats,
+                })
+                .collect();
+            self.started = Instant::now();
+            self.usage = proc_usage();
+            self.usage_at = Instant::now();
+            self.next_s = self.interval_s;
+            return false;
+        }
+        self.peak_rss = self.peak_rss.max(proc_usage().rss_bytes);
+        let t = self.started.elapsed().as_secs_f64();
+        if t >= self.next_s {
+            self.sample(status);
+            self.next_s += self.interval_s;
+            print_sample(self.samples.last().expect("just sampled"));
+        }
+        t >= self.duration_s
+    }
+
+    fn sample(&mut self, status: &ReplayStatus) {
+        let usage = proc_usage();
+        let wall = self.usage_at.elapsed().as_secs_f64().max(1e-9);
+        let cpu_cores = (usage.cpu_s - self.usage.cpu_s).max(0.0) / wall;
+        self.usage = usage;
+        self.usage_at = Instant::now();
+        let lateness = status.lateness.since(&self.lateness);
+        self.lateness = status.lateness.clone();
+        let mut stages = BTreeMap::new();
+        for n in &mut self.nodes {
+            let latency = n.stats.latency_histogram();
+            let totals = n.stats.totals();
+            let w = latency.since(&n.latency);
+            let d = |i: usize| totals[i].saturating_sub(n.totals[i]);
+            stages.insert(
+                n.stats.node().to_string(),
+                StageWindow {
+                    inputs: w.count(),
+                    p50_ms: w.quantile(0.5),
+                    p99_ms: w.quantile(0.99),
+                    max_ms: w.max_ms(),
+                    received: d(0),
+                    published: d(1),
+                    dropped: d(2),
+                    decode_errors: d(3),
+                    rejected: d(4),
+                },
+            );
+            n.latency = latency;
+            n.totals = totals;
+        }
+        let peak = self.peak_rss.max(usage.rss_bytes);
+        self.peak_rss = 0;
+        self.samples.push(Sample {
+            t_s: self.started.elapsed().as_secs_f64(),
+            loops: status.loops,
+            replayed: status.published,
+            rss_mb: usage.rss_bytes as f64 / 1e6,
+            rss_peak_mb: peak as f64 / 1e6,
+            cpu_cores,
+            threads: usage.threads,
+            lateness_p99_ms: lateness.quantile(0.99),
+            stages,
+        });
+    }
+}
+
+fn print_sample(s: &Sample) {
+    let mut stages: Vec<String> = s
+        .stages
+        .iter()
+        .filter(|(_, w)| w.inputs > 0)
+        .map(|(n, w)| format!("{n} {:.0}/{:.0}", w.p50_ms, w.p99_ms))
+        .collect();
+    if stages.is_empty() {
+        stages.push("-".into());
+    }
+    let dropped: u64 = s.stages.values().map(|w| w.dropped).sum();
+    let rejected: u64 = s
+        .stages
+        .values()
+        .map(|w| w.rejected + w.decode_errors)
+        .sum();
+    eprintln!(
+        "[{:>7.1}s] pass {} | {} replayed | rss {:.0} MB, cpu {:.2} cores | ms p50/p99: {} | dropped {dropped}, rejected {rejected}",
+        s.t_s,
+        s.loops + 1,
+        s.replayed,
+        s.rss_mb,
+        s.cpu_cores,
+        stages.join(", ")
+    );
+}
+
+/// Messages published on a topic that a subscribing node did not get, per topic and node.
+fn losses(nodes: &[Arc<NodeStats>]) -> BTreeMap<String, BTreeMap<String, u64>> {
+    let per_node: Vec<(String, BTreeMap<String, TopicCounters>)> = nodes
+        .iter()
+        .map(|n| (n.node().to_string(), n.topics()))
+        .collect();
+    let mut published: BTreeMap<&str, u64> = BTreeMap::new();
+    for (_, topics) in &per_node {
+        for (t, c) in topics {
+            *published.entry(t.as_str()).or_default() += c.published;
+        }
+    }
+    let mut lost: BTreeMap<String, BTreeMap<String, u64>> = BTreeMap::new();
+    for (node, topics) in &per_node {
+        for (t, c) in topics {
+            // Nodes receive only what others publish; a topic nobody in this process
+            // publishes (none here) has nothing to compare with.
+            let p = published.get(t.as_str()).copied().unwrap_or(0);
+            if c.received == 0 && c.dropped == 0 || p == 0 {
+                continue;
+            }
+            let n = p.saturating_sub(c.received) + c.dropped;
+            if n > 0 {
+                lost.entry(t.clone()).or_default().insert(node.clone(), n);
+            }
+        }
+    }
+    lost
+}
+
+/// `egovox soak`.
+pub async fn run(args: SoakArgs) -> anyhow::Result<()> {
+    if args.interval > args.duration {
+        bail!(
+            "--interval ({} s) is longer than --duration ({} s)",
+            args.interval,
+            args.duration
+        );
+    }
+    let mut pipeline = args.pipeline.clone();
+    let out = pipeline
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("out/soak"));
+    pipeline.out = Some(out.clone());
+    if pipeline.recording.is_none() {
+        pipeline.recording = Some(crate::demo::default_recording());
+    }
+    if pipeline.foxglove {
+        bail!("--foxglove converts a recorded run; the soak records only --record-topics");
+    }
+    let (pace, rate) = (pipeline.pace, pipeline.rate);
+    let recording = pipeline.recording.clone().unwrap_or_default();
+    eprintln!(
+        "egovox soak: {:.0} s, pace {pace:?}, rate {rate}, a sample every {:.0} s, RSS baseline after {:.0} s",
+        args.duration, args.interval, args.warmup
+    );
+    let sampler = Arc::new(Mutex::new(Sampler::new(args.interval, args.duration)));
+    let monitor = {
+        let sampler = sampler.clone();
+        Box::new(move |status: &ReplayStatus, bus: &egovox_bus::Bus| {
+            sampler
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .poll(status, bus)
+        })
+    };
+    let opts = GraphOptions {
+        demo: false,
+        quiet: true,
+        looping: true,
+        record_topics: Some(args.record_topics.clone()),
+        default_out: Some(out.clone()),
+        monitor: Some(monitor),
+    };
+    let started = Instant::now();
+    let report = crate::demo::run_graph(pipeline, opts).await?;
+    let wall_s = started.elapsed().as_secs_f64();
+
+    let mut s = sampler.lock().unwrap_or_else(|p| p.into_inner());
+    // The last sample after the drain: the counters are final.
+    let end_status = s.last.clone();
+    s.sample(&end_status);
+    let nodes: Vec<Arc<NodeStats>> = s.nodes.iter().map(|n| n.stats.clone()).collect();
+    let samples = std::mem::take(&mut s.samples);
+    drop(s);
+    let summary = summarize(&args, &samples, &nodes, wall_s, report, &recording);
+
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let json_path = out.join("soak.json");
+    std::fs::write(&json_path, serde_json::to_string_pretty(&summary)?)
+        .with_context(|| format!("cannot write {}", json_path.display()))?;
+    let png_path = out.join("soak.png");
+    plot(&samples, &png_path)?;
+    print_summary(&summary);
+    println!("  report: {}, {}", json_path.display(), png_path.display());
+    if pace == Pace::Lockstep && summary["lost"]["total"].as_u64() != Some(0) {
+        bail!(
+            "messages were lost in lockstep: {}",
+            summary["lost"]["by_topic"]
+        );
+    }
+    Ok(())
+}
+
+/// The soak's report: settings, samples, RSS growth, per-stage latency over the whole run,
+/// drops, losses and the evaluation of the run.
+fn summarize(
+    args: &SoakArgs,
+    samples: &[Sample],
+    nodes: &[Arc<NodeStats>],
+    wall_s: f64,
+    report: serde_json::Value,
+    recording: &Path,
+) -> serde_json::Value {
+    let recording = recording.display().to_string();
+    // Growth: the median window peak of the last three windows against that of the first
+    // three after the warm-up. A leak raises every later peak; one burst moves neither median.
+    let after: Vec<&Sample> = samples.iter().filter(|s| s.t_s >= args.warmup).collect();
+    let max_rss = samples.iter().map(|s| s.rss_peak_mb).fold(0.0, f64::max);
+    let rss = if after.len() >= 6 {
+        let median3 = |w: &[&Sample]| {
+            let mut v: Vec<f64> = w.iter().map(|s| s.rss_peak_mb).collect();
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        let (first, last) = (&after[..3], &after[after.len() - 3..]);
+        let (b, e) = (median3(first), median3(last));
+        json!({
+            "baseline_mb": b,
+            "baseline_t_s": [first[0].t_s, first[2].t_s],
+            "end_mb": e,
+            "end_t_s": [last[0].t_s, last[2].t_s],
+            "max_mb": max_rss,
+            "growth": (e - b) / b.max(1e-9),
+            "method": "median of the window peaks of the last 3 windows vs the first 3 after the warm-up",
+        })
+    } else {
+        json!({
+            "end_mb": samples.last().map(|e| e.rss_peak_mb),
+            "max_mb": max_rss,
+            "growth": null,
+            "note": "fewer than 6 samples after the warm-up: growth not measured",
+        })
+    };
+    let mut stages = serde_json::Map::new();
+    for n in nodes {
+        let h = n.latency_histogram();
+        let [received, published, dropped, decode_errors, rejected] = n.totals();
+        let topics: serde_json::Map<String, serde_json::Value> = n
+            .topics()
+            .into_iter()
+            .map(|(t, c)| {
+                let v = json!({
+                    "received": c.received,
+                    "published": c.published,
+                    "dropped": c.dropped,
+                    "rejected": c.rejected,
+                    "decode_errors": c.decode_errors,
+                    "bytes": c.bytes,
+                });
+                (t, v)
+            })
+            .collect();
+        stages.insert(
+            n.node().to_string(),
+            json!({
+                "inputs": h.count(),
+                "mean_ms": h.mean_ms(),
+                "p50_ms": h.quantile(0.5),
+                "p99_ms": h.quantile(0.99),
+                "max_ms": h.max_ms(),
+                "received": received,
+                "published": published,
+                "dropped": dropped,
+                "rejected": rejected,
+                "decode_errors": decode_errors,
+                "topics": topics,
+            }),
+        );
+    }
+    let lost = losses(nodes);
+    let total: u64 = lost.values().flat_map(|m| m.values()).sum();
+    let cpu: Vec<f64> = samples.iter().map(|s| s.cpu_cores).collect();
+    json!({
+        "duration_s": args.duration,
+        "interval_s": args.interval,
+        "warmup_s": args.warmup,
+        "pace": format!("{:?}", args.pipeline.pace).to_lowercase(),
+        "rate": args.pipeline.rate,
+        "recording": recording,
+        "wall_s": wall_s,
+        "passes": samples.last().map_or(0, |s| s.loops + 1),
+        "replayed": samples.last().map_or(0, |s| s.replayed),
+        "rss": rss,
+        "cpu_cores_mean": cpu.iter().sum::<f64>() / cpu.len().max(1) as f64,
+        "stages": stages,
+        "lost": { "total": total, "by_topic": lost },
+        "evaluation": report,
+        "samples": samples,
+    })
+}
+
+fn print_summary(s: &serde_json::Value) {
+    let f = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
+    println!(
+        "egovox soak — {} pace, rate {}: {:.0} s wall, {} passes, {} messages replayed",
+        s["pace"].as_str().unwrap_or("?"),
+        s["rate"],
+        f(&s["wall_s"]),
+        s["passes"],
+        s["replayed"]
+    );
+    let r = &s["rss"];
+    match r["growth"].as_f64() {
+        Some(g) => println!(
+            "  RSS (window peaks) {:.0} MB after the warm-up ({:.0} s) -> {:.0} MB at the end: {:+.2} %; max {:.0} MB; CPU {:.2} cores on average",
+            f(&r["baseline_mb"]),
+            f(&r["baseline_t_s"][0]),
+            f(&r["end_mb"]),
+            100.0 * g,
+            f(&r["max_mb"]),
+            f(&s["cpu_cores_mean"])
+        ),
+        None => println!(
+            "  RSS {:.0} MB at the end (too few samples after the warm-up to measure growth)",
+            f(&r["end_mb"])
+        ),
+    }
+    println!(
+        "  {:<10} {:>8} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8}",
+        "stage", "inputs", "mean ms", "p50 ms", "p99 ms", "max ms", "dropped", "rejected"
+    );
+    if let Some(stages) = s["stages"].as_object() {
+        for (name, st) in stages {
+            let u = |k: &str| st[k].as_u64().unwrap_or(0);
+            println!(
+                "  {:<10} {:>8} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>8} {:>8}",
+                name,
+                u("inputs"),
+                f(&st["mean_ms"]),
+                f(&st["p50_ms"]),
+                f(&st["p99_ms"]),
+                f(&st["max_ms"]),
+                u("dropped"),
+                u("rejected") + u("decode_errors")
+            );
+        }
+    }
+    println!("  lost: {} {}", s["lost"]["total"], s["lost"]["by_topic"]);
+    let det = &s["evaluation"]["detection"];
+    println!(
+        "  detection mAP: snippet {:.3}, sequence {:.3}",
+        f(&det["snippet"]["map"]),
+        f(&det["sequence"]["map"])
+    );
+}
+
+/// soak.png: RSS, CPU, per-stage p99 latency and drops per window, over time.
+fn plot(samples: &[Sample], path: &Path) -> anyhow::Result<()> {
+    use egovox_metrics::plot::{Chart, Series, line_chart};
+    let minutes = |s: &Sample| s.t_s / 60.0;
+    let chart = |title: &str, y: &str| {
+        let mut c = Chart::new(title, "minutes", y);
+        c.height = 360;
+        c
+    };
+    let one = |name: &str, f: &dyn Fn(&Sample) -> f64| Series {
+        name: name.into(),
+        points: samples.iter().map(|s| (minutes(s), f(s))).collect(),
+    };
+    let names: Vec<String> = samples
+        .iter()
+        .flat_map(|s| s.stages.iter())
+        .filter(|(_, w)| w.inputs > 0)
+        .map(|(n, _)| n.clone())
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    let per_stage = |f: &dyn Fn(&StageWindow) -> f64| -> Vec<Series> {
+        names
+            .iter()
+            .map(|n| Series {
+                name: n.clone(),
+                points: samples
+                    .iter()
+                    .filter_map(|s| s.stages.get(n).map(|w| (minutes(s), f(w))))
+                    .collect(),
+            })
+            .collect()
+    };
+    let mut rss_chart = chart("process RSS", "MB");
+    let top = samples.iter().map(|s| s.rss_peak_mb).fold(0.0, f64::max);
+    rss_chart.y_range = Some((0.0, (top * 1.1).max(1.0)));
+    let mut cpu_chart = chart("CPU", "cores busy");
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
+    let busiest = samples.iter().map(|s| s.cpu_cores).fold(0.0, f64::max);
+    cpu_chart.y_range = Some((0.0, cores.max(busiest)));
+    let mut drop_chart = chart("dropped and rejected per window", "messages");
+    let most = samples
+        .iter()
+        .map(|s| {
+            s.stages
+                .values()
+                .map(|w| w.dropped + w.rejected + w.decode_errors)
+                .sum::<u64>()
+        })
+        .max()
+        .unwrap_or(0);
+    drop_chart.y_range = Some((0.0, (most as f64 * 1.1).max(5.0)));
+    let panels = [
+        line_chart(
+            &rss_chart,
+            &[
+                one("peak of the window", &|s| s.rss_peak_mb),
+                one("at the sample", &|s| s.rss_mb),
+            ],
+        ),
+        line_chart(&cpu_chart, &[one("CPU", &|s| s.cpu_cores)]),
+        line_chart(
+            &chart("processing latency per stage, p99 of each window", "ms"),
+            &per_stage(&|w| w.p99_ms),
+        ),
+        line_chart(
+            &drop_chart,
+            &[
+                one("dropped", &|s| {
+                    s.stages.values().map(|w| w.dropped).sum::<u64>() as f64
+                }),
+                one("rejected", &|s| {
+                    s.stages
+                        .values()
+                        .map(|w| w.rejected + w.decode_errors)
+                        .sum::<u64>() as f64
+                }),
+            ],
+        ),
+    ];
+    let width = panels.iter().map(|p| p.width()).max().unwrap_or(1);
+    let height: u32 = panels.iter().map(|p| p.height()).sum();
+    let mut img = image::RgbImage::from_pixel(width, height, image::Rgb([255, 255, 255]));
+    let mut y = 0i64;
+    for p in &panels {
+        image::imageops::overlay(&mut img, p, 0, y);
+        y += p.height() as i64;
+    }
+    egovox_metrics::plot::save(&img, path)
+        .with_context(|| format!("cannot write {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn durations() {
+        assert_eq!(parse_duration("90"), Ok(90.0));
+        assert_eq!(parse_duration("90s"), Ok(90.0));
+        assert_eq!(parse_duration("5m"), Ok(300.0));
+        assert_eq!(parse_duration("1.5h"), Ok(5400.0));
+        assert_eq!(parse_duration("250ms"), Ok(0.25));
+        assert!(parse_duration("5 parsecs").is_err());
+        assert!(parse_duration("-1m").is_err());
+        assert!(parse_duration("m").is_err());
+    }
+
+    #[test]
+    fn losses_compare_receivers_with_publishers() {
+        let a = Arc::new(NodeStats::new("replayer"));
+        let b = Arc::new(NodeStats::new("lifter"));
+        let c = Arc::new(NodeStats::new("recorder"));
+        for _ in 0..10 {
+            a.count("sensor/rgb/image", egovox_bus::Event::Published, 1);
+            c.count("sensor/rgb/image", egovox_bus::Event::Received, 1);
+        }
+        for _ in 0..8 {
+            b.count("sensor/rgb/image", egovox_bus::Event::Received, 1);
+        }
+        // A drop from a latest-wins queue is a loss even when the message arrived.
+        c.count("sensor/rgb/image", egovox_bus::Event::Dropped, 0);
+        // Published with nobody counting it in this process: nothing to compare.
+        a.count("progress/replayer", egovox_bus::Event::Published, 1);
+        let lost = losses(&[a, b, c]);
+        assert_eq!(lost.len(), 1);
+        assert_eq!(lost["sensor/rgb/image"]["lifter"], 2);
+        assert_eq!(lost["sensor/rgb/image"]["recorder"], 1);
+    }
+}
