@@ -12,6 +12,7 @@ pub mod v1 {
 }
 
 pub mod convert;
+pub mod retime;
 pub mod taxonomy;
 pub mod topics;
 

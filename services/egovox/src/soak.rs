@@ -134,6 +134,8 @@ struct Sample {
     /// CPU time over wall time in the window (1.0 = one core busy).
     cpu_cores: f64,
     threads: u64,
+    /// The machine's 1-minute load average (/proc/loadavg): what else competed for the cores.
+    load1: f64,
     /// Replay lateness in the window (realtime pace), p99 ms.
     lateness_p99_ms: f64,
     stages: BTreeMap<String, StageWindow>,
@@ -250,6 +252,10 @@ impl Sampler {
             rss_peak_mb: peak as f64 / 1e6,
             cpu_cores,
             threads: usage.threads,
+            load1: std::fs::read_to_string("/proc/loadavg")
+                .ok()
+                .and_then(|l| l.split_whitespace().next()?.parse().ok())
+                .unwrap_or(f64::NAN),
             lateness_p99_ms: lateness.quantile(0.99),
             stages,
         });
@@ -479,6 +485,7 @@ fn summarize(
         "replayed": samples.last().map_or(0, |s| s.replayed),
         "rss": rss,
         "cpu_cores_mean": cpu.iter().sum::<f64>() / cpu.len().max(1) as f64,
+        "load1_mean": samples.iter().map(|s| s.load1).sum::<f64>() / samples.len().max(1) as f64,
         "stages": stages,
         "lost": { "total": total, "by_topic": lost },
         "evaluation": report,
@@ -499,7 +506,8 @@ fn print_summary(s: &serde_json::Value) {
     let r = &s["rss"];
     match r["growth"].as_f64() {
         Some(g) => println!(
-            "  RSS (window peaks) {:.0} MB after the warm-up ({:.0} s) -> {:.0} MB at the end: {:+.2} %; max {:.0} MB; CPU {:.2} cores on average",
+            "  load average {:.1} (machine) | RSS (window peaks) {:.0} MB after the warm-up ({:.0} s) -> {:.0} MB at the end: {:+.2} %; max {:.0} MB; CPU {:.2} cores on average",
+            f(&s["load1_mean"]),
             f(&r["baseline_mb"]),
             f(&r["baseline_t_s"][0]),
             f(&r["end_mb"]),
@@ -577,10 +585,11 @@ fn plot(samples: &[Sample], path: &Path) -> anyhow::Result<()> {
     let mut rss_chart = chart("process RSS", "MB");
     let top = samples.iter().map(|s| s.rss_peak_mb).fold(0.0, f64::max);
     rss_chart.y_range = Some((0.0, (top * 1.1).max(1.0)));
-    let mut cpu_chart = chart("CPU", "cores busy");
+    let mut cpu_chart = chart("CPU (egovox) and load (machine)", "cores");
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
     let busiest = samples.iter().map(|s| s.cpu_cores).fold(0.0, f64::max);
-    cpu_chart.y_range = Some((0.0, cores.max(busiest)));
+    let load = samples.iter().map(|s| s.load1).fold(0.0, f64::max);
+    cpu_chart.y_range = Some((0.0, cores.max(busiest).max(load)));
     let mut drop_chart = chart("dropped and rejected per window", "messages");
     let most = samples
         .iter()
@@ -601,7 +610,13 @@ fn plot(samples: &[Sample], path: &Path) -> anyhow::Result<()> {
                 one("at the sample", &|s| s.rss_mb),
             ],
         ),
-        line_chart(&cpu_chart, &[one("CPU", &|s| s.cpu_cores)]),
+        line_chart(
+            &cpu_chart,
+            &[
+                one("egovox", &|s| s.cpu_cores),
+                one("machine load average", &|s| s.load1),
+            ],
+        ),
         line_chart(
             &chart("processing latency per stage, p99 of each window", "ms"),
             &per_stage(&|w| w.p99_ms),

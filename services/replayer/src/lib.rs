@@ -407,7 +407,26 @@ pub async fn run_with_handle(
         let Some(publisher) = publishers.get(&*msg.topic) else {
             continue;
         };
-        publisher.put(msg.data, log_ns).await?;
+        // Later passes of a loop: the capture times move with the log times.
+        let payload = if loop_offset_ns == 0 {
+            msg.data
+        } else {
+            match egovox_proto::retime::shift_times(
+                &msg.message_type,
+                &msg.data,
+                loop_offset_ns as i64,
+            ) {
+                Ok(Some(shifted)) => shifted,
+                Ok(None) => msg.data,
+                Err(e) => {
+                    if let Some(suppressed) = ctx.stats().should_warn(&msg.topic) {
+                        tracing::warn!(topic = %msg.topic, suppressed, "looping: cannot shift the times of a {} message ({e}); replayed as recorded", msg.message_type);
+                    }
+                    msg.data
+                }
+            }
+        };
+        publisher.put(payload, log_ns).await?;
         published += 1;
         last_log_ns = log_ns;
         *per_topic.entry(msg.topic.to_string()).or_default() += 1;
