@@ -113,9 +113,37 @@ struct StageWindow {
     max_ms: f64,
     received: u64,
     published: u64,
+    /// Data messages dropped (latest-wins queues).
     dropped: u64,
     rejected: u64,
     decode_errors: u64,
+    /// Replay clock ticks superseded in latest-wins queues (realtime): they carry no data.
+    ticks_superseded: u64,
+}
+
+/// Sums of a node's counters over its data topics, and the clock ticks it dropped.
+fn data_counters(topics: &BTreeMap<String, TopicCounters>) -> (TopicCounters, u64) {
+    let mut data = TopicCounters::default();
+    let mut ticks = 0;
+    for (t, c) in topics {
+        if is_clock(t) {
+            ticks += c.dropped;
+            continue;
+        }
+        data.received += c.received;
+        data.published += c.published;
+        data.dropped += c.dropped;
+        data.rejected += c.rejected;
+        data.decode_errors += c.decode_errors;
+        data.bytes += c.bytes;
+    }
+    (data, ticks)
+}
+
+/// The replay clock and the clocks nodes relay (`replay/clock/{node}`).
+fn is_clock(topic: &str) -> bool {
+    topic == egovox_proto::topics::REPLAY_CLOCK
+        || topic.starts_with(&format!("{}/", egovox_proto::topics::REPLAY_CLOCK))
 }
 
 /// One sample of the soak.
@@ -145,7 +173,8 @@ struct Sample {
 struct NodeMark {
     stats: Arc<NodeStats>,
     latency: LatencyHistogram,
-    totals: [u64; 5],
+    data: TopicCounters,
+    ticks: u64,
 }
 
 struct Sampler {
@@ -189,10 +218,14 @@ impl Sampler {
             self.nodes = bus
                 .local_nodes()
                 .into_iter()
-                .map(|stats| NodeMark {
-                    latency: stats.latency_histogram(),
-                    totals: stats.totals(),
-                    stats,
+                .map(|stats| {
+                    let (data, ticks) = data_counters(&stats.topics());
+                    NodeMark {
+                        latency: stats.latency_histogram(),
+                        data,
+                        ticks,
+                        stats,
+                    }
                 })
                 .collect();
             self.started = Instant::now();
@@ -222,9 +255,9 @@ impl Sampler {
         let mut stages = BTreeMap::new();
         for n in &mut self.nodes {
             let latency = n.stats.latency_histogram();
-            let totals = n.stats.totals();
+            let (data, ticks) = data_counters(&n.stats.topics());
             let w = latency.since(&n.latency);
-            let d = |i: usize| totals[i].saturating_sub(n.totals[i]);
+            let prev = n.data;
             stages.insert(
                 n.stats.node().to_string(),
                 StageWindow {
@@ -232,15 +265,17 @@ impl Sampler {
                     p50_ms: w.quantile(0.5),
                     p99_ms: w.quantile(0.99),
                     max_ms: w.max_ms(),
-                    received: d(0),
-                    published: d(1),
-                    dropped: d(2),
-                    decode_errors: d(3),
-                    rejected: d(4),
+                    received: data.received.saturating_sub(prev.received),
+                    published: data.published.saturating_sub(prev.published),
+                    dropped: data.dropped.saturating_sub(prev.dropped),
+                    decode_errors: data.decode_errors.saturating_sub(prev.decode_errors),
+                    rejected: data.rejected.saturating_sub(prev.rejected),
+                    ticks_superseded: ticks.saturating_sub(n.ticks),
                 },
             );
             n.latency = latency;
-            n.totals = totals;
+            n.data = data;
+            n.ticks = ticks;
         }
         let peak = self.peak_rss.max(usage.rss_bytes);
         self.peak_rss = 0;
@@ -273,13 +308,14 @@ fn print_sample(s: &Sample) {
         stages.push("-".into());
     }
     let dropped: u64 = s.stages.values().map(|w| w.dropped).sum();
+    let ticks: u64 = s.stages.values().map(|w| w.ticks_superseded).sum();
     let rejected: u64 = s
         .stages
         .values()
         .map(|w| w.rejected + w.decode_errors)
         .sum();
     eprintln!(
-        "[{:>7.1}s] pass {} | {} replayed | rss {:.0} MB, cpu {:.2} cores | ms p50/p99: {} | dropped {dropped}, rejected {rejected}",
+        "[{:>7.1}s] pass {} | {} replayed | rss {:.0} MB, cpu {:.2} cores | ms p50/p99: {} | dropped {dropped}, rejected {rejected}, ticks superseded {ticks}",
         s.t_s,
         s.loops + 1,
         s.replayed,
@@ -385,10 +421,14 @@ pub async fn run(args: SoakArgs) -> anyhow::Result<()> {
     plot(&samples, &png_path)?;
     print_summary(&summary);
     println!("  report: {}, {}", json_path.display(), png_path.display());
-    if pace == Pace::Lockstep && summary["lost"]["total"].as_u64() != Some(0) {
+    if pace == Pace::Lockstep
+        && (summary["lost"]["total"].as_u64() != Some(0)
+            || summary["clock_ticks_lost"]["total"].as_u64() != Some(0))
+    {
         bail!(
-            "messages were lost in lockstep: {}",
-            summary["lost"]["by_topic"]
+            "messages were lost in lockstep: {} (clock ticks: {})",
+            summary["lost"]["by_topic"],
+            summary["clock_ticks_lost"]["by_topic"]
         );
     }
     Ok(())
@@ -437,7 +477,7 @@ fn summarize(
     let mut stages = serde_json::Map::new();
     for n in nodes {
         let h = n.latency_histogram();
-        let [received, published, dropped, decode_errors, rejected] = n.totals();
+        let (data, ticks) = data_counters(&n.topics());
         let topics: serde_json::Map<String, serde_json::Value> = n
             .topics()
             .into_iter()
@@ -461,17 +501,20 @@ fn summarize(
                 "p50_ms": h.quantile(0.5),
                 "p99_ms": h.quantile(0.99),
                 "max_ms": h.max_ms(),
-                "received": received,
-                "published": published,
-                "dropped": dropped,
-                "rejected": rejected,
-                "decode_errors": decode_errors,
+                "received": data.received,
+                "published": data.published,
+                "dropped": data.dropped,
+                "rejected": data.rejected,
+                "decode_errors": data.decode_errors,
+                "ticks_superseded": ticks,
                 "topics": topics,
             }),
         );
     }
-    let lost = losses(nodes);
+    let (clock, lost): (BTreeMap<_, _>, BTreeMap<_, _>) =
+        losses(nodes).into_iter().partition(|(t, _)| is_clock(t));
     let total: u64 = lost.values().flat_map(|m| m.values()).sum();
+    let ticks: u64 = clock.values().flat_map(|m| m.values()).sum();
     let cpu: Vec<f64> = samples.iter().map(|s| s.cpu_cores).collect();
     json!({
         "duration_s": args.duration,
@@ -488,6 +531,7 @@ fn summarize(
         "load1_mean": samples.iter().map(|s| s.load1).sum::<f64>() / samples.len().max(1) as f64,
         "stages": stages,
         "lost": { "total": total, "by_topic": lost },
+        "clock_ticks_lost": { "total": ticks, "by_topic": clock },
         "evaluation": report,
         "samples": samples,
     })
@@ -521,14 +565,14 @@ fn print_summary(s: &serde_json::Value) {
         ),
     }
     println!(
-        "  {:<10} {:>8} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8}",
-        "stage", "inputs", "mean ms", "p50 ms", "p99 ms", "max ms", "dropped", "rejected"
+        "  {:<10} {:>8} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8}",
+        "stage", "inputs", "mean ms", "p50 ms", "p99 ms", "max ms", "dropped", "rejected", "ticks"
     );
     if let Some(stages) = s["stages"].as_object() {
         for (name, st) in stages {
             let u = |k: &str| st[k].as_u64().unwrap_or(0);
             println!(
-                "  {:<10} {:>8} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>8} {:>8}",
+                "  {:<10} {:>8} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>8} {:>8} {:>8}",
                 name,
                 u("inputs"),
                 f(&st["mean_ms"]),
@@ -536,11 +580,16 @@ fn print_summary(s: &serde_json::Value) {
                 f(&st["p99_ms"]),
                 f(&st["max_ms"]),
                 u("dropped"),
-                u("rejected") + u("decode_errors")
+                u("rejected") + u("decode_errors"),
+                u("ticks_superseded")
             );
         }
     }
     println!("  lost: {} {}", s["lost"]["total"], s["lost"]["by_topic"]);
+    println!(
+        "  clock ticks superseded (realtime queues; no data): {}",
+        s["clock_ticks_lost"]["total"]
+    );
     let det = &s["evaluation"]["detection"];
     println!(
         "  detection mAP: snippet {:.3}, sequence {:.3}",
