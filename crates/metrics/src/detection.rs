@@ -237,6 +237,7 @@ pub fn evaluate_sequence(
 }
 
 /// The matches of one class within one group.
+#[derive(Debug, Clone)]
 struct ClassGroupMatches {
     class_id: u32,
     /// Scores of the evaluated detections, descending.
@@ -247,40 +248,43 @@ struct ClassGroupMatches {
     num_gt: usize,
 }
 
-/// Evaluates groups of detections against their GT and pools the matches over groups.
-pub fn evaluate_detections(
-    groups: &[EvalGroup],
+/// The matches of one group's detections to its GT at every IoU threshold: the costly part of
+/// an evaluation (the 3D IoUs), made once per group. [`pool_matches`] turns any number of them
+/// into metrics, so a running evaluation adds a group without redoing the ones before.
+#[derive(Debug, Clone)]
+pub struct GroupMatches {
+    /// Per class present in the group (detections or GT), in class order.
+    classes: Vec<ClassGroupMatches>,
+}
+
+/// Matches one group (validated first; `index` names it in errors).
+pub fn match_group(
+    group: &EvalGroup,
+    index: usize,
     config: &DetectionEvalConfig,
-) -> Result<DetectionMetrics, MetricsError> {
+) -> Result<GroupMatches, MetricsError> {
     config.validate()?;
-    validate_groups(groups)?;
+    validate_group(group, index)?;
+    Ok(match_valid_group(group, config))
+}
+
+fn match_valid_group(group: &EvalGroup, config: &DetectionEvalConfig) -> GroupMatches {
     let mut thresholds = config.iou_thresholds.clone();
     thresholds.push(config.pr_iou);
-
-    // One work item per (group, class) with any box; IoU matrices are independent, so they are
-    // computed in parallel and collected in item order (results do not depend on threads).
-    let mut items: Vec<(usize, u32, Vec<usize>, Vec<usize>)> = Vec::new();
-    for (g, group) in groups.iter().enumerate() {
-        let mut per_class: BTreeMap<u32, (Vec<usize>, Vec<usize>)> = BTreeMap::new();
-        for (d, det) in capped_order(group, config)
-            .into_iter()
-            .map(|d| (d, &group.detections[d]))
-        {
-            per_class.entry(det.class_id).or_default().0.push(d);
-        }
-        for (i, gt) in group.ground_truth.iter().enumerate() {
-            per_class.entry(gt.class_id).or_default().1.push(i);
-        }
-        items.extend(
-            per_class
-                .into_iter()
-                .map(|(c, (dets, gts))| (g, c, dets, gts)),
-        );
+    let mut per_class: BTreeMap<u32, (Vec<usize>, Vec<usize>)> = BTreeMap::new();
+    for d in capped_order(group, config) {
+        per_class
+            .entry(group.detections[d].class_id)
+            .or_default()
+            .0
+            .push(d);
     }
-    let matches: Vec<ClassGroupMatches> = items
-        .par_iter()
-        .map(|(g, class_id, dets, gts)| {
-            let group = &groups[*g];
+    for (i, gt) in group.ground_truth.iter().enumerate() {
+        per_class.entry(gt.class_id).or_default().1.push(i);
+    }
+    let classes = per_class
+        .into_iter()
+        .map(|(class_id, (dets, gts))| {
             let ious: Vec<Vec<f64>> = dets
                 .iter()
                 .map(|&d| {
@@ -290,7 +294,7 @@ pub fn evaluate_detections(
                 })
                 .collect();
             ClassGroupMatches {
-                class_id: *class_id,
+                class_id,
                 scores: dets.iter().map(|&d| group.detections[d].score).collect(),
                 tp: thresholds
                     .iter()
@@ -300,11 +304,43 @@ pub fn evaluate_detections(
             }
         })
         .collect();
+    GroupMatches { classes }
+}
 
+/// Evaluates groups of detections against their GT and pools the matches over groups.
+pub fn evaluate_detections(
+    groups: &[EvalGroup],
+    config: &DetectionEvalConfig,
+) -> Result<DetectionMetrics, MetricsError> {
+    config.validate()?;
+    validate_groups(groups)?;
+    // Groups are independent: matched in parallel, collected in group order (results do not
+    // depend on the thread count).
+    let matches: Vec<GroupMatches> = groups
+        .par_iter()
+        .map(|g| match_valid_group(g, config))
+        .collect();
+    pool_matches(&matches, config)
+}
+
+/// The metrics of matched groups, pooled in the order given (what [`evaluate_detections`]
+/// computes for the same groups).
+pub fn pool_matches(
+    groups: &[GroupMatches],
+    config: &DetectionEvalConfig,
+) -> Result<DetectionMetrics, MetricsError> {
+    config.validate()?;
     let recall_thresholds = linspace(0.0, 1.0, config.recall_points);
     let n_thr = config.iou_thresholds.len();
     let mut by_class: BTreeMap<u32, Vec<&ClassGroupMatches>> = BTreeMap::new();
-    for m in &matches {
+    for m in groups.iter().flat_map(|g| &g.classes) {
+        if m.tp.len() != n_thr + 1 {
+            return Err(MetricsError::Config(format!(
+                "matches made with {} IoU thresholds pooled with a config of {}",
+                m.tp.len().saturating_sub(1),
+                n_thr
+            )));
+        }
         by_class.entry(m.class_id).or_default().push(m);
     }
     let (mut total_tp, mut total_det, mut total_gt) = (0usize, 0usize, 0usize);
@@ -377,6 +413,13 @@ pub fn evaluate_detections(
 
 fn validate_groups(groups: &[EvalGroup]) -> Result<(), MetricsError> {
     for (g, group) in groups.iter().enumerate() {
+        validate_group(group, g)?;
+    }
+    Ok(())
+}
+
+fn validate_group(group: &EvalGroup, g: usize) -> Result<(), MetricsError> {
+    {
         for (d, det) in group.detections.iter().enumerate() {
             let what = || format!("detection {d} of group {g}");
             det.obb.validate().map_err(|e| MetricsError::InvalidBox {
@@ -504,6 +547,52 @@ mod tests {
             class_id,
             score,
         }
+    }
+
+    #[test]
+    fn pooled_group_matches_equal_the_whole_evaluation() {
+        // Groups of varied classes, scores and overlaps; pooling matches made one group at a
+        // time (a running evaluation) must give exactly the batch result.
+        let groups: Vec<EvalGroup> = (0..7)
+            .map(|g| {
+                let gx = g as f64 * 0.07;
+                EvalGroup {
+                    detections: (0..5)
+                        .map(|i| det(gx + i as f64 * 0.3, (i % 3) as u32, 0.9 - 0.1 * i as f64))
+                        .collect(),
+                    ground_truth: (0..4)
+                        .map(|i| cube(i as f64 * 0.31, ((i + g) % 3) as u32))
+                        .collect(),
+                }
+            })
+            .collect();
+        let cfg = DetectionEvalConfig::default();
+        let batch = evaluate_detections(&groups, &cfg).unwrap();
+        let mut running = Vec::new();
+        for (i, g) in groups.iter().enumerate() {
+            running.push(match_group(g, i, &cfg).unwrap());
+            let so_far = pool_matches(&running, &cfg).unwrap();
+            assert_eq!(
+                format!("{so_far:?}"),
+                format!("{:?}", evaluate_detections(&groups[..=i], &cfg).unwrap())
+            );
+        }
+        assert_eq!(
+            format!("{:?}", pool_matches(&running, &cfg).unwrap()),
+            format!("{batch:?}")
+        );
+        assert!(batch.map.is_some());
+        // A bad box is named by its group.
+        let mut bad = groups[0].clone();
+        bad.detections[0].score = f64::NAN;
+        let err = match_group(&bad, 3, &cfg).unwrap_err().to_string();
+        assert!(err.contains("detection 0 of group 3"), "{err}");
+        // Matches pooled under another threshold set are refused.
+        let other = DetectionEvalConfig {
+            iou_thresholds: vec![0.25],
+            ..Default::default()
+        };
+        assert!(pool_matches(&running, &other).is_err());
     }
 
     #[test]

@@ -20,8 +20,8 @@ use egovox_geom::VoxelGridSpec;
 use egovox_metrics::plot::{Chart, Series, bar_chart, histogram, line_chart};
 use egovox_metrics::{
     ASE_CLASSES, Detection, DetectionEvalConfig, DetectionMetrics, DetectionSummary, EvalGroup,
-    GroundTruth, SurfaceEvalConfig, SurfaceEvaluation, TriMesh, evaluate_detections,
-    evaluate_sequence, evaluate_surface,
+    GroundTruth, GroupMatches, SurfaceEvalConfig, SurfaceEvaluation, TriMesh, evaluate_sequence,
+    evaluate_surface, match_group, pool_matches,
 };
 use egovox_proto::{topics, v1};
 
@@ -282,25 +282,33 @@ struct State {
     gt: Vec<GroundTruth>,
     /// Snippets: detections and the grid they were predicted in.
     snippets: Vec<(Vec<Detection>, VoxelGridSpec)>,
+    /// Matches of the first `matched` snippets against the current GT, made once each, so the
+    /// running metrics cost a pooling, not a re-evaluation of every snippet so far.
+    matches: Vec<GroupMatches>,
+    matched: usize,
     scene: Option<Vec<Detection>>,
     gt_mesh: Option<TriMesh>,
     scene_mesh: Option<TriMesh>,
 }
 
 impl State {
-    fn snippet_metrics(&self, cfg: &DetectionEvalConfig) -> Option<DetectionMetrics> {
+    fn snippet_metrics(&mut self, cfg: &DetectionEvalConfig) -> Option<DetectionMetrics> {
         if self.gt.is_empty() || self.snippets.is_empty() {
             return None;
         }
-        let groups: Vec<EvalGroup> = self
-            .snippets
-            .iter()
-            .map(|(d, g)| EvalGroup {
+        for (i, (d, g)) in self.snippets.iter().enumerate().skip(self.matched) {
+            let group = EvalGroup {
                 detections: d.clone(),
                 ground_truth: gt_in_grid(&self.gt, g),
-            })
-            .collect();
-        evaluate_detections(&groups, cfg).ok()
+            };
+            // Boxes were validated on arrival; a group that still fails is a bug to see.
+            match match_group(&group, i, cfg) {
+                Ok(m) => self.matches.push(m),
+                Err(e) => tracing::error!(error = %e, "snippet {i} not evaluated"),
+            }
+        }
+        self.matched = self.snippets.len();
+        pool_matches(&self.matches, cfg).ok()
     }
 
     fn sequence_metrics(&self, cfg: &DetectionEvalConfig) -> Option<DetectionMetrics> {
@@ -355,10 +363,16 @@ pub async fn run(ctx: NodeContext, cfg: EvaluatorConfig) -> anyhow::Result<Evalu
             In::Gt(m) => {
                 let (b, bad) = boxes_of(&m);
                 bad.iter().for_each(|r| reject(r));
-                st.gt = b
+                let gt: Vec<GroundTruth> = b
                     .into_iter()
                     .map(|(obb, class_id, _)| GroundTruth { obb, class_id })
                     .collect();
+                // The same GT again (a looping replay sends it every pass) keeps the matches.
+                if gt != st.gt {
+                    st.gt = gt;
+                    st.matches.clear();
+                    st.matched = 0;
+                }
             }
             In::Scene(m) => {
                 let (b, bad) = boxes_of(&m);
