@@ -366,8 +366,9 @@ pub fn decode_frame(
         )));
     }
     let raw = |channels: u32| -> Result<image::DynamicImage, LiveError> {
-        let need = (w * h * channels) as usize;
-        if img.data.len() != need {
+        // In 128 bits: the sizes come from the message and u32 products overflow.
+        let need = u128::from(w) * u128::from(h) * u128::from(channels);
+        if img.data.len() as u128 != need {
             return Err(bad(format!(
                 "{} bytes of raw pixels, {w}x{h}x{channels} needs {need}",
                 img.data.len()
@@ -473,4 +474,52 @@ pub fn world_boxes(dets: &crate::net3d::ObbDetections, grid: &VoxelGrid) -> Vec<
             class_probs: probs.clone(),
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use egovox_proto::v1;
+
+    /// Found by review of the proto_decode fuzz target's path: width x height x channels of a
+    /// raw frame was a u32 product, 2^32 for a 65536 x 65536 MONO8 frame (a panic with overflow
+    /// checks; 0 without, so an empty payload passed the length check).
+    #[test]
+    fn raw_frame_sizes_do_not_overflow() {
+        let (w, h) = (65_536, 65_536);
+        let cal = CameraCalibration::new(
+            "camera-rgb",
+            egovox_geom::CameraModelKind::Linear,
+            vec![100.0, 100.0, 32_768.0, 32_768.0],
+            w,
+            h,
+            0.0,
+            0.0,
+            egovox_geom::Se3::identity(),
+            "",
+        )
+        .unwrap();
+        let msg = v1::CameraFrame {
+            header: Some(v1::Header::default()),
+            image: Some(v1::Image {
+                encoding: v1::ImageEncoding::Mono8 as i32,
+                width: w,
+                height: h,
+                data: Vec::new(),
+            }),
+            calibration: Some(v1::CameraCalibration::from(&cal)),
+            t_world_device: Some(v1::Pose {
+                qw: 1.0,
+                ..Default::default()
+            }),
+            ..Default::default()
+        };
+        let e = decode_frame(&msg, Stream::SlamLeft)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("0 bytes of raw pixels, 65536x65536x1 needs 4294967296"),
+            "{e}"
+        );
+    }
 }

@@ -35,7 +35,8 @@ pub fn decode_depth_mm(frame: &v1::DepthFrame) -> Result<Vec<u16>, DepthError> {
     let (w, h) = (frame.width, frame.height);
     match v1::DepthEncoding::try_from(frame.encoding) {
         Ok(v1::DepthEncoding::U16Mm) => {
-            let expected = w as usize * h as usize * 2;
+            // u32 x u32 x 2 overflows 64 bits; such sizes saturate (no payload is that long).
+            let expected = (w as usize * h as usize).saturating_mul(2);
             if frame.data.len() != expected {
                 return Err(DepthError::BadLength {
                     width: w,
@@ -146,6 +147,21 @@ mod tests {
             .collect();
         let png = encode_depth_mm(&mm, w, h, v1::DepthEncoding::PngU16Mm).unwrap();
         assert!(png.len() * 4 < mm.len() * 2, "{} bytes", png.len());
+    }
+
+    /// Found by review of the proto_decode fuzz target's path: width x height x 2 overflowed
+    /// 64 bits for a u32::MAX square (a panic with overflow checks).
+    #[test]
+    fn huge_sizes_are_bad_lengths() {
+        let f = frame(v1::DepthEncoding::U16Mm, vec![0; 8], u32::MAX, u32::MAX);
+        assert!(matches!(
+            decode_depth_mm(&f),
+            Err(DepthError::BadLength {
+                expected: usize::MAX,
+                found: 8,
+                ..
+            })
+        ));
     }
 
     #[test]

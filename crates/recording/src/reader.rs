@@ -213,6 +213,24 @@ impl RecordingReader {
             Ok(m) => Bytes::Mapped(m),
             Err(_) => Bytes::Owned(std::fs::read(&path).map_err(open_err)?),
         };
+        Self::from_storage(path, bytes)
+    }
+
+    /// Reads a recording held in memory (a download, a test fixture), exactly as [`open`]
+    /// reads a file; `name` stands for the path in errors, logs and [`path`](Self::path).
+    ///
+    /// Errors: [`RecordingError::Empty`], [`RecordingError::NotMcap`].
+    ///
+    /// [`open`]: Self::open
+    pub fn from_bytes(bytes: Vec<u8>, name: impl Into<PathBuf>) -> Result<Self, RecordingError> {
+        let path = name.into();
+        if bytes.is_empty() {
+            return Err(RecordingError::Empty { path });
+        }
+        Self::from_storage(path, Bytes::Owned(bytes))
+    }
+
+    fn from_storage(path: PathBuf, bytes: Bytes) -> Result<Self, RecordingError> {
         let data = bytes.as_slice();
         if data.len() < MAGIC.len() || &data[..MAGIC.len()] != MAGIC {
             return Err(RecordingError::NotMcap { path });
@@ -345,7 +363,7 @@ impl RecordingReader {
         self.metadata = metadata;
     }
 
-    /// The file this reader opened.
+    /// The file this reader opened (the name given to [`from_bytes`](Self::from_bytes)).
     pub fn path(&self) -> &Path {
         &self.path
     }

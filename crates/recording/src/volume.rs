@@ -2,7 +2,13 @@
 //! little-endian f32 (or f16/u8), optionally zstd-compressed. [`encode_volume_f32`] and
 //! [`decode_volume_f32`] are the only places that know the byte layout.
 
+use std::io::Read;
+
 use egovox_proto::v1;
+
+/// Most values a volume may hold (1 GiB as f32). The released EVL lifter writes 66 channels of
+/// 96^3 voxels, 58 million values.
+pub const MAX_VOLUME_VALUES: usize = 1 << 28;
 
 /// Why a volume payload could not be read.
 #[derive(Debug, thiserror::Error)]
@@ -33,6 +39,20 @@ pub enum VolumeError {
         expected: usize,
         /// Bytes found.
         found: usize,
+    },
+    /// More values than one volume may hold (the product of the sizes, possibly overflowing).
+    #[error("volume of {channels} x {nz} x {ny} x {nx} values is over the limit of {limit} values")]
+    TooLarge {
+        /// Channels.
+        channels: u32,
+        /// Grid size along z.
+        nz: u32,
+        /// Grid size along y.
+        ny: u32,
+        /// Grid size along x.
+        nx: u32,
+        /// [`MAX_VOLUME_VALUES`].
+        limit: usize,
     },
     /// NaN or infinite values.
     #[error("volume holds {0} non-finite values")]
@@ -93,7 +113,17 @@ pub fn decode_volume_f32(vol: &v1::Volume) -> Result<Vec<f32>, VolumeError> {
             vol.channels, g.nx, g.ny, g.nz
         )));
     }
-    let n = vol.channels as usize * g.nx as usize * g.ny as usize * g.nz as usize;
+    let n = [vol.channels, g.nz, g.ny, g.nx]
+        .iter()
+        .try_fold(1usize, |n, &d| n.checked_mul(d as usize))
+        .filter(|&n| n <= MAX_VOLUME_VALUES)
+        .ok_or(VolumeError::TooLarge {
+            channels: vol.channels,
+            nz: g.nz,
+            ny: g.ny,
+            nx: g.nx,
+            limit: MAX_VOLUME_VALUES,
+        })?;
     let elem = match v1::DType::try_from(vol.dtype) {
         Ok(v1::DType::DtypeF32) => 4,
         Ok(v1::DType::DtypeF16) => 2,
@@ -102,11 +132,7 @@ pub fn decode_volume_f32(vol: &v1::Volume) -> Result<Vec<f32>, VolumeError> {
     };
     let raw = match v1::Compression::try_from(vol.compression) {
         Ok(v1::Compression::None) => std::borrow::Cow::Borrowed(vol.data.as_slice()),
-        // The exact size is known, so the decompressor never allocates more than it.
-        Ok(v1::Compression::Zstd) => std::borrow::Cow::Owned(
-            zstd::bulk::decompress(&vol.data, n * elem)
-                .map_err(|e| VolumeError::Compression(format!("zstd: {e}")))?,
-        ),
+        Ok(v1::Compression::Zstd) => std::borrow::Cow::Owned(decompress(&vol.data, n * elem)?),
         Err(_) => {
             return Err(VolumeError::Compression(format!(
                 "unknown compression {}",
@@ -142,6 +168,26 @@ pub fn decode_volume_f32(vol: &v1::Volume) -> Result<Vec<f32>, VolumeError> {
     Ok(values)
 }
 
+/// Decompresses a zstd payload that must hold `expected` bytes, allocating no more than the
+/// frame turns out to hold (a few bytes can claim gigabytes).
+fn decompress(data: &[u8], expected: usize) -> Result<Vec<u8>, VolumeError> {
+    let zstd_err = |e: std::io::Error| VolumeError::Compression(format!("zstd: {e}"));
+    // What the encoder writes: one frame that states the right size, decoded in one go.
+    if matches!(zstd::zstd_safe::get_frame_content_size(data), Ok(Some(s)) if s == expected as u64)
+    {
+        return zstd::bulk::decompress(data, expected).map_err(zstd_err);
+    }
+    // Anything else (no size in the header, several frames, a wrong size): read at most one
+    // byte more than needed, so the length check below reports the mismatch.
+    let mut out = Vec::new();
+    zstd::stream::read::Decoder::new(data)
+        .map_err(zstd_err)?
+        .take(expected as u64 + 1)
+        .read_to_end(&mut out)
+        .map_err(zstd_err)?;
+    Ok(out)
+}
+
 /// IEEE 754 half to single precision.
 fn f16_to_f32(h: u16) -> f32 {
     let sign = u32::from(h >> 15) << 31;
@@ -163,6 +209,50 @@ fn f16_to_f32(h: u16) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Found by review of the proto_decode fuzz target's path: channels x nz x ny x nx
+    /// overflowed usize (a panic with overflow checks, a wrapped size without), and the claimed
+    /// size was the zstd output buffer's capacity, whatever the frame held.
+    #[test]
+    fn absurd_sizes_are_errors() {
+        let grid = |n: u32| v1::GridSpec {
+            nx: n,
+            ny: n,
+            nz: n,
+            ..Default::default()
+        };
+        let mut vol =
+            encode_volume_f32(v1::Header::default(), grid(4), 1, &[0.5; 64], "k", true).unwrap();
+        assert_eq!(decode_volume_f32(&vol).unwrap(), vec![0.5; 64]);
+        vol.grid = Some(grid(u32::MAX));
+        vol.channels = u32::MAX;
+        let e = decode_volume_f32(&vol).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                VolumeError::TooLarge {
+                    limit: MAX_VOLUME_VALUES,
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        // Within the limit, the 256 bytes the frame holds are all that is read.
+        vol.grid = Some(grid(512));
+        vol.channels = 1;
+        let e = decode_volume_f32(&vol).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                VolumeError::BadLength {
+                    expected: 536_870_912,
+                    found: 256,
+                    ..
+                }
+            ),
+            "{e}"
+        );
+    }
 
     fn grid(n: u32) -> v1::GridSpec {
         v1::GridSpec {

@@ -151,6 +151,39 @@ fn every_cut_of_a_small_file_is_safe_and_monotonic() {
 }
 
 #[test]
+fn bytes_in_memory_read_like_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let full = dir.path().join("small.mcap");
+    write_all(&full, options(2048, Compression::Lz4), &workload(20));
+    let bytes = std::fs::read(&full).unwrap();
+    let from_file: Vec<_> = RecordingReader::open(&full)
+        .unwrap()
+        .messages()
+        .map(|m| m.unwrap())
+        .collect();
+    let mem = RecordingReader::from_bytes(bytes.clone(), "in-memory.mcap").unwrap();
+    assert!(mem.is_indexed());
+    assert_eq!(mem.path(), Path::new("in-memory.mcap"));
+    assert_eq!(
+        mem.messages().map(|m| m.unwrap()).collect::<Vec<_>>(),
+        from_file
+    );
+    // A cut copy recovers the same way a cut file does.
+    let cut = RecordingReader::from_bytes(bytes[..bytes.len() / 2].to_vec(), "cut.mcap").unwrap();
+    let rec = cut.recovery().unwrap();
+    assert_eq!(rec.file_len, (bytes.len() / 2) as u64);
+    assert!(rec.messages_recovered > 0 && rec.messages_recovered < from_file.len() as u64);
+    assert!(matches!(
+        RecordingReader::from_bytes(Vec::new(), "empty.mcap"),
+        Err(RecordingError::Empty { path }) if path == Path::new("empty.mcap")
+    ));
+    assert!(matches!(
+        RecordingReader::from_bytes(b"PNG".to_vec(), "x.png"),
+        Err(RecordingError::NotMcap { .. })
+    ));
+}
+
+#[test]
 fn not_mcap_and_empty_files_are_clear_errors() {
     let dir = tempfile::tempdir().unwrap();
     let png = dir.path().join("image.png");

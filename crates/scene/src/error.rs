@@ -28,6 +28,33 @@ pub enum SceneError {
         /// Values given.
         got: usize,
     },
+    /// A local volume whose world bounding box covers more global blocks than one fusion takes.
+    #[error(
+        "local volume {dims:?} (x, y, z) spans {blocks} global blocks in the world, more than the {limit} one fusion takes (is its grid extent or pose wrong?)"
+    )]
+    VolumeTooLarge {
+        /// Voxel counts along x, y, z.
+        dims: [usize; 3],
+        /// Global blocks its world bounding box covers.
+        blocks: u128,
+        /// [`crate::occupancy::MAX_FUSED_BLOCKS`].
+        limit: u64,
+    },
+    /// A camera placed beyond the coordinates a grid can index.
+    #[error(
+        "camera '{label}' at ({:.3e}, {:.3e}, {:.3e}) m is more than {limit_m:.3e} m from the grid origin, beyond what {voxel_m} m voxels can index",
+        position[0], position[1], position[2]
+    )]
+    CameraOutOfRange {
+        /// Camera label.
+        label: String,
+        /// Camera centre in the world.
+        position: [f64; 3],
+        /// Voxel size of the grid.
+        voxel_m: f64,
+        /// Farthest the grid reaches from its origin along an axis.
+        limit_m: f64,
+    },
     /// A depth image whose size does not match the camera.
     #[error("depth image of {got} values does not fit camera '{label}' of {width}x{height}")]
     DepthSize {

@@ -17,6 +17,8 @@ pub const BLOCK_SIDE: usize = 8;
 /// Voxels in one block.
 pub const BLOCK_VOXELS: usize = BLOCK_SIDE * BLOCK_SIDE * BLOCK_SIDE;
 const BLOCK_SIDE_I: i32 = BLOCK_SIDE as i32;
+/// Largest block index (either sign) whose voxels and neighbours have i32 indices.
+pub const MAX_BLOCK_INDEX: i32 = i32::MAX / BLOCK_SIDE_I - 1;
 
 /// Integer coordinates of a block: voxel index divided by [`BLOCK_SIDE`], rounded down.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]

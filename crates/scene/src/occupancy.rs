@@ -34,6 +34,11 @@ impl McVoxel for OccupancyVoxel {
     }
 }
 
+/// Most global blocks the world bounding box of one local volume may cover (a fused volume
+/// adds at most this many blocks, 4 KiB each). The released EVL grid (4 m, any rotation) covers
+/// at most about 12,000 blocks of 0.04 m voxels, 91,000 of 0.02 m voxels.
+pub const MAX_FUSED_BLOCKS: u64 = 1 << 17;
+
 /// Settings of [`OccupancyFusion`]; defaults are the released EVL values.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -163,7 +168,7 @@ impl OccupancyFusion {
         let Some(sampler) = sampler else {
             return Ok(FuseStats::default());
         };
-        let keys = self.candidate_blocks(spec, &sampler);
+        let keys = self.candidate_blocks(spec, &sampler)?;
         let h = self.grid.voxel_m();
         let origin = self.grid.origin();
         let samples: Vec<(BlockKey, Box<[f32; BLOCK_VOXELS]>, usize)> = keys
@@ -212,7 +217,11 @@ impl OccupancyFusion {
 
     /// Blocks whose voxels may sample the local grid: those overlapping its world bounding box
     /// and whose bounding sphere reaches the usable part of the grid.
-    fn candidate_blocks(&self, spec: &VoxelGridSpec, sampler: &LocalSampler) -> Vec<BlockKey> {
+    fn candidate_blocks(
+        &self,
+        spec: &VoxelGridSpec,
+        sampler: &LocalSampler,
+    ) -> Result<Vec<BlockKey>, SceneError> {
         let (lo, hi) = (spec.extent_min, spec.extent_max);
         let mut wmin = Vector3::repeat(f64::INFINITY);
         let mut wmax = Vector3::repeat(f64::NEG_INFINITY);
@@ -230,9 +239,20 @@ impl OccupancyFusion {
             self.grid.voxel_of(&Point3::from(wmin)),
             self.grid.voxel_of(&Point3::from(wmax)),
         ) else {
-            return Vec::new();
+            return Ok(Vec::new());
         };
         let bs = BLOCK_SIDE as i32;
+        // A grid a message places kilometres wide would otherwise be enumerated block by block.
+        let blocks: u128 = (0..3)
+            .map(|k| (i64::from(b[k].div_euclid(bs)) - i64::from(a[k].div_euclid(bs)) + 1) as u128)
+            .product();
+        if blocks > u128::from(MAX_FUSED_BLOCKS) {
+            return Err(SceneError::VolumeTooLarge {
+                dims: spec.dims,
+                blocks,
+                limit: MAX_FUSED_BLOCKS,
+            });
+        }
         let h = self.grid.voxel_m();
         let side = h * BLOCK_SIDE as f64;
         // Block half-diagonal in local index units (the local grid may be anisotropic).
@@ -251,7 +271,7 @@ impl OccupancyFusion {
                 }
             }
         }
-        keys
+        Ok(keys)
     }
 
     /// Triangle mesh of the fused surface (iso `mesh_iso`, corners with weight >= `mesh_min_weight`).
@@ -357,8 +377,13 @@ impl<'a> LocalSampler<'a> {
                         f0.y as f32 + x * sx[1] + y * sy[1] + z * sz[1],
                         f0.z as f32 + x * sx[2] + y * sy[2] + z * sz[2],
                     ];
+                    // Index coordinates of a grid far finer than the global one overflow f32
+                    // and saturate in the cast: neither may pass as an index.
+                    if f.iter().any(|v| !v.is_finite()) {
+                        continue;
+                    }
                     let i = f.map(|v| v.floor() as i32);
-                    if (0..3).any(|a| i[a] < 0 || i[a] + 1 > lim[a]) {
+                    if (0..3).any(|a| i[a] < 0 || i[a] >= lim[a]) {
                         continue;
                     }
                     let (ix, iy, iz) = (i[0] as usize, i[1] as usize, i[2] as usize);
@@ -423,6 +448,56 @@ mod tests {
             }
         }
         (sure, maybe)
+    }
+
+    /// Found by the proto_decode fuzz target: a 4x4x4 `pred/occupancy` grid 1e8 m long made the
+    /// fusion enumerate billions of global blocks (out of memory).
+    #[test]
+    fn absurd_grid_extent_is_rejected() {
+        let huge = VoxelGridSpec::new(
+            Se3::identity(),
+            [4, 4, 4],
+            Vector3::new(-0.2, -107_376_614.275, -0.2),
+            Vector3::new(0.2, 0.2, 0.2),
+        )
+        .unwrap();
+        let mut f = OccupancyFusion::new(OccupancyConfig::lite()).unwrap();
+        let e = f.fuse(&huge, &[0.5; 64]).unwrap_err().to_string();
+        assert!(
+            e.contains("spans 671103844 global blocks") && e.contains("131072"),
+            "{e}"
+        );
+        assert_eq!(f.grid().num_blocks(), 0);
+        // The released grid at the finest voxel size the limit is sized for still fuses.
+        let cfg = OccupancyConfig {
+            voxel_m: 0.02,
+            ..OccupancyConfig::default()
+        };
+        let t = se3_exp(&Vector6::new(0.0, 0.0, 0.0, 0.6, 0.5, 0.7));
+        let s = spec(t, 16);
+        let mut f = OccupancyFusion::new(cfg).unwrap();
+        assert!(
+            f.fuse(&s, &vec![0.3; s.num_voxels()])
+                .unwrap()
+                .updated_voxels
+                > 0
+        );
+    }
+
+    /// Found by the proto_decode fuzz target: a grid 1.7e-78 m thin along y put index
+    /// coordinates at i32::MAX after the cast, and `i + 1` overflowed.
+    #[test]
+    fn degenerate_thin_grid_fuses_nothing() {
+        let thin = VoxelGridSpec::new(
+            Se3::identity(),
+            [4, 4, 4],
+            Vector3::new(-0.2, -1.727_233_711_018_889e-78, -0.2),
+            Vector3::new(3.051_757_812_5e-6, 8.691_694_759_796e-312, 0.0),
+        )
+        .unwrap();
+        let mut f = OccupancyFusion::new(OccupancyConfig::lite()).unwrap();
+        let st = f.fuse(&thin, &[0.5; 64]).unwrap();
+        assert_eq!((st.updated_voxels, f.grid().num_blocks()), (0, 0));
     }
 
     #[test]

@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use egovox_geom::{CameraCalibration, CameraModelKind, Se3};
 
 use crate::error::SceneError;
-use crate::grid::{BLOCK_SIDE, BlockGrid, BlockKey, IntBuildHasher, local_index};
+use crate::grid::{BLOCK_SIDE, BlockGrid, BlockKey, IntBuildHasher, MAX_BLOCK_INDEX, local_index};
 use crate::mcubes::{Inside, McParams, McVoxel, marching_cubes};
 use crate::mesh::Mesh;
 
@@ -369,6 +369,18 @@ impl TsdfFusion {
                 got: depth_m.len(),
             });
         }
+        // A pose from a message can put the camera anywhere; block keys must stay indexable.
+        let limit_m = f64::from(MAX_BLOCK_INDEX) * self.grid.voxel_m() * BLOCK_SIDE as f64;
+        let c = t_world_camera.translation.vector - self.grid.origin();
+        if !c.iter().all(|v| v.abs() < limit_m) {
+            let p = t_world_camera.translation.vector;
+            return Err(SceneError::CameraOutOfRange {
+                label: calib.label.clone(),
+                position: [p.x, p.y, p.z],
+                voxel_m: self.grid.voxel_m(),
+                limit_m,
+            });
+        }
         if self.rays.as_ref().is_none_or(|r| r.calibration() != calib) {
             self.rays = Some(CameraRays::new(calib));
         }
@@ -458,6 +470,14 @@ impl TsdfFusion {
                 let t0 = (r - trunc).max(0.0) * inv_block;
                 let t1 = (r + trunc) * inv_block;
                 let (a, b) = (q0 + dw * t0, q0 + dw * t1);
+                // Depth that reaches past the indexable blocks (huge max_depth_m) is dropped.
+                if !a
+                    .iter()
+                    .chain(b.iter())
+                    .all(|v| v.abs() < PIXEL_REACH_BLOCKS)
+                {
+                    continue;
+                }
                 let (ka, kb) = (cell_of(&a), cell_of(&b));
                 if ka == kb {
                     // Most bands lie in one block, the same as the previous pixel's: skip the hash.
@@ -495,6 +515,10 @@ impl TsdfFusion {
             .and_then(|v| self.grid.voxel(v).copied())
     }
 }
+
+/// How far (block units, f32) a depth band may lie from the grid origin: below
+/// [`MAX_BLOCK_INDEX`] by more than the f32 spacing there, so a neighbour key still fits.
+const PIXEL_REACH_BLOCKS: f32 = (MAX_BLOCK_INDEX - 64) as f32;
 
 /// The block cell containing a point in block units.
 #[inline]
@@ -643,6 +667,76 @@ mod tests {
 
     fn camera() -> CameraCalibration {
         ase_rgb_704().rescale(240.0 / 704.0)
+    }
+
+    /// Found by the proto_decode fuzz target: a 4x4 pinhole with fx = 2.2e-308 has rays with
+    /// z = 0, so z-depth became infinite, the band's block keys saturated to i32::MIN and
+    /// `first_voxel` overflowed. Depth beyond the indexable blocks is dropped; a camera placed
+    /// beyond them is an error.
+    #[test]
+    fn depth_beyond_the_grid_is_not_integrated() {
+        let calib = CameraCalibration::new(
+            "camera-rgb",
+            CameraModelKind::Linear,
+            vec![
+                2.225_073_858_507_201_4e-308,
+                1.610_287_192_474_268_2e-231,
+                8.896_277_978_750_902e-169,
+                1.099_516_454_584_911_3e-308,
+            ],
+            4,
+            4,
+            0.0,
+            0.0,
+            Se3::identity(),
+            "seed",
+        )
+        .unwrap();
+        let mm = [
+            500, 510, 522, 2322, 540, 550, 561, 570, 580, 514, 27726, 22626, 514, 630, 640, 650,
+        ];
+        let mut f = TsdfFusion::new(TsdfConfig::default()).unwrap();
+        let st = f
+            .integrate_mm(&mm, DepthKind::ZDepth, &calib, &Se3::identity())
+            .unwrap();
+        assert_eq!((st.touched_blocks, f.grid().num_blocks()), (0, 0));
+        let far = Se3::from_parts(
+            nalgebra::Translation3::new(1e30, 0.0, -3.0),
+            nalgebra::UnitQuaternion::identity(),
+        );
+        let e = f
+            .integrate_mm(&[1000; 16], DepthKind::ZDepth, &camera_4x4(), &far)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("1.000e30") && e.contains("from the grid origin"),
+            "{e}"
+        );
+        // Just inside the reach it integrates.
+        let limit = f64::from(MAX_BLOCK_INDEX) * f.grid().voxel_m() * BLOCK_SIDE as f64;
+        let edge = Se3::from_parts(
+            nalgebra::Translation3::new(limit - 1.0, 0.0, 0.0),
+            nalgebra::UnitQuaternion::identity(),
+        );
+        f.integrate_mm(&[1000; 16], DepthKind::ZDepth, &camera_4x4(), &edge)
+            .unwrap();
+        let _ = f.mesh();
+    }
+
+    fn camera_4x4() -> CameraCalibration {
+        let p = vec![2.0, 2.0, 1.5, 1.5];
+        CameraCalibration::new(
+            "c",
+            CameraModelKind::Linear,
+            p,
+            4,
+            4,
+            0.0,
+            0.0,
+            Se3::identity(),
+            "",
+        )
+        .unwrap()
     }
 
     #[test]

@@ -348,6 +348,17 @@ pub(crate) fn read_adt_boxes(
             )?;
             continue;
         }
+        // Finite bounds can still be too far apart for an f64 size or centre.
+        if (0..3).any(|k| {
+            !(e[2 * k + 1] - e[2 * k]).is_finite() || !(e[2 * k + 1] + e[2 * k]).is_finite()
+        }) {
+            diag.skip_row(
+                r.here(),
+                "box too large",
+                format!("object {uid}: its size or centre overflows; box skipped"),
+            )?;
+            continue;
+        }
         let rows = boxes.entry(uid).or_default();
         if rows.iter().any(|(ts, _)| *ts == t) {
             diag.skip_row(
@@ -493,7 +504,7 @@ pub(crate) fn read_adt_boxes(
                     format!("object uid {uid} does not fit in an i64 instance id"),
                 )
             })?;
-            list.push(v1::OrientedBox {
+            let b = v1::OrientedBox {
                 t_world_object: Some((&t_world_object).into()),
                 size: Some(size.into()),
                 class_id,
@@ -501,7 +512,17 @@ pub(crate) fn read_adt_boxes(
                 instance_id,
                 probability: 1.0,
                 class_probs: Vec::new(),
-            });
+            };
+            // A pose far out plus a box centre can still overflow: checked like the nodes do.
+            if let Err(e) = b.to_obb() {
+                diag.skip_row(
+                    Location::file(&box_path).with_column("object_uid"),
+                    "invalid box",
+                    format!("object {uid} at {t}: {e}; box left out"),
+                )?;
+                continue;
+            }
+            list.push(b);
         }
         out.push((t, list));
     }
@@ -560,6 +581,44 @@ fn read_instances(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Found by probing what the import_csv fuzz target checks (every box passes `to_obb`):
+    /// finite bounds 2e308 apart gave an infinite size, and a pose far out plus the box centre
+    /// an infinite position, both written to `gt/obbs`.
+    #[test]
+    fn overflowing_boxes_are_skipped() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(
+            dir.path().join("3d_bounding_box.csv"),
+            "object_uid,timestamp[ns],p_local_obj_xmin[m],p_local_obj_xmax[m],p_local_obj_ymin[m],p_local_obj_ymax[m],p_local_obj_zmin[m],p_local_obj_zmax[m]\n\
+             1,-1,-1e308,1e308,0,1,0,1\n\
+             2,-1,1.7e308,1.7e308,0,1,0,1\n\
+             3,-1,5e307,5e307,0,1,0,1\n\
+             4,-1,0,1,0,1,0,1\n",
+        )
+        .unwrap();
+        std::fs::write(
+            dir.path().join("scene_objects.csv"),
+            "object_uid,timestamp[ns],t_wo_x[m],t_wo_y[m],t_wo_z[m],q_wo_w,q_wo_x,q_wo_y,q_wo_z\n\
+             1,-1,0,0,0,1,0,0,0\n2,-1,0,0,0,1,0,0,0\n3,-1,1.7976931348623157e308,0,0,1,0,0,0\n4,-1,0,0,0,1,0,0,0\n",
+        )
+        .unwrap();
+        let mut diag = Diagnostics::new(false);
+        let groups = read_adt_boxes(dir.path(), 0, &mut diag).unwrap();
+        assert_eq!(groups.len(), 1);
+        let ids: Vec<i64> = groups[0].1.iter().map(|b| b.instance_id).collect();
+        assert_eq!(ids, [4]);
+        let w: Vec<String> = diag.warnings().iter().map(|w| w.to_string()).collect();
+        assert!(
+            w[0].contains(":2:") && w[0].contains("object 1: its size or centre overflows"),
+            "{w:?}"
+        );
+        assert!(w[1].contains(":3:") && w[1].contains("object 2"), "{w:?}");
+        assert!(
+            w[2].contains("object 3 at 0") && w[2].contains("box left out"),
+            "{w:?}"
+        );
+    }
 
     #[test]
     fn value_lookup_prefers_exact_then_static_then_latest() {

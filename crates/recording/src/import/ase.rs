@@ -627,7 +627,7 @@ fn find_slam_depth_dir(src: &Path, stream: &str) -> Option<PathBuf> {
     .find(|d| d.is_dir())
 }
 
-fn read_instance_classes(
+pub(crate) fn read_instance_classes(
     path: &Path,
     diag: &mut Diagnostics,
 ) -> Result<BTreeMap<String, String>, ImportError> {
@@ -655,7 +655,7 @@ fn read_instance_classes(
 /// GT boxes of a SceneScript scene language file: `make_bbox` (class, position = box centre,
 /// angle_z = yaw, scale = full side lengths) and `make_window` (on its wall: yaw of the wall,
 /// size width x wall thickness x height). Walls and doors are counted as not imported.
-fn scene_language_boxes(
+pub(crate) fn scene_language_boxes(
     path: &Path,
     instance_classes: &BTreeMap<String, String>,
     diag: &mut Diagnostics,
@@ -746,13 +746,17 @@ fn scene_language_boxes(
                     Vector3::new(num("position_x")?, num("position_y")?, num("position_z")?);
                 let size = Vector3::new(num("width")?, thickness, num("height")?);
                 let id = num("id")? as i64;
-                boxes.push(make(
-                    centre,
-                    yaw,
-                    size,
-                    (28, ASE_CLASSES[28].to_string()),
-                    id,
-                ));
+                let window = make(centre, yaw, size, (28, ASE_CLASSES[28].to_string()), id);
+                // Checked like every box the nodes get: NaN and negative sizes parse as numbers.
+                if let Err(e) = window.to_obb() {
+                    diag.skip_row(
+                        Location::line(path, line),
+                        "invalid box",
+                        format!("make_window on wall {w}: {e}; skipped"),
+                    )?;
+                    continue;
+                }
+                boxes.push(window);
             }
             "make_bbox" => {
                 let class_text = kv.get("class").copied().ok_or_else(|| {
@@ -825,5 +829,56 @@ fn box_class(text: &str, instance_classes: &BTreeMap<String, String>) -> (i32, S
     {
         Some((id, n)) => (id, n.to_string()),
         None => (-1, text.to_string()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Found by reading what the import_scene_language fuzz target checks (its oracle: every
+    /// box passes `to_obb`): `make_window` boxes were never validated, so a NaN position or a
+    /// negative wall thickness reached `gt/obbs`.
+    #[test]
+    fn invalid_windows_are_skipped() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ase_scene_language.txt");
+        let wall = |id: u32, thickness: &str| {
+            format!(
+                "make_wall, id={id}, a_x=0, a_y=0, a_z=0, b_x=4, b_y=0, b_z=0, height=2.5, thickness={thickness}\n"
+            )
+        };
+        let window = |id: u32, wall: u32, x: &str| {
+            format!(
+                "make_window, id={id}, wall0_id={wall}, position_x={x}, position_y=0, position_z=1.5, width=1, height=1\n"
+            )
+        };
+        let text = [
+            wall(0, "0.1"),
+            wall(1, "-5"),
+            window(10, 0, "nan"),
+            window(11, 1, "1"),
+            window(12, 0, "1"),
+        ]
+        .concat();
+        std::fs::write(&path, text).unwrap();
+        let mut diag = Diagnostics::new(false);
+        let boxes = scene_language_boxes(&path, &BTreeMap::new(), &mut diag).unwrap();
+        assert_eq!(
+            boxes.iter().map(|b| b.instance_id).collect::<Vec<_>>(),
+            [12]
+        );
+        let w: Vec<String> = diag.warnings().iter().map(|w| w.to_string()).collect();
+        assert_eq!(w.len(), 2, "{w:?}");
+        assert!(
+            w[0].contains(":3:") && w[0].contains("make_window on wall 0"),
+            "{w:?}"
+        );
+        assert!(
+            w[1].contains(":4:") && w[1].contains("make_window on wall 1"),
+            "{w:?}"
+        );
+        let strict = scene_language_boxes(&path, &BTreeMap::new(), &mut Diagnostics::new(true));
+        assert!(strict.is_err());
     }
 }

@@ -22,6 +22,9 @@ mod ase;
 pub mod calib;
 mod csv;
 pub mod error;
+#[cfg(feature = "fuzzing")]
+#[doc(hidden)]
+pub mod fuzzing;
 pub mod images;
 mod mps;
 pub mod obb_csv;

@@ -103,6 +103,11 @@ impl Body<'_> {
     }
 }
 
+/// `v` as a whole number in `0..=max`, if it is one.
+fn whole(v: f64, max: usize) -> Option<usize> {
+    (v.fract() == 0.0 && v >= 0.0 && v <= max as f64).then_some(v as usize)
+}
+
 /// Reads a PLY mesh into a `Mesh` message (without header; `source` = "gt").
 pub fn read_ply(path: &Path) -> Result<v1::Mesh, ImportError> {
     let data = std::fs::read(path).map_err(|e| ImportError::io(path, e))?;
@@ -117,7 +122,7 @@ pub fn read_ply(path: &Path) -> Result<v1::Mesh, ImportError> {
     })
 }
 
-fn parse_ply(data: &[u8]) -> Result<v1::Mesh, (Option<u64>, String)> {
+pub(crate) fn parse_ply(data: &[u8]) -> Result<v1::Mesh, (Option<u64>, String)> {
     let end = data
         .windows(10)
         .position(|w| w == b"end_header")
@@ -145,13 +150,20 @@ fn parse_ply(data: &[u8]) -> Result<v1::Mesh, (Option<u64>, String)> {
                     other => return Err((ln, format!("unknown format `{other}`"))),
                 })
             }
-            ["element", name, count] => elements.push(Element {
-                name: name.to_string(),
-                count: count
-                    .parse()
-                    .map_err(|_| (ln, format!("bad element count `{count}`")))?,
-                props: Vec::new(),
-            }),
+            ["element", name, count] => {
+                // Several vertex elements would leave normals and colours out of step with the
+                // vertices they belong to.
+                if *name == "vertex" && elements.iter().any(|e| e.name == "vertex") {
+                    return Err((ln, "a second `vertex` element".to_string()));
+                }
+                elements.push(Element {
+                    name: name.to_string(),
+                    count: count
+                        .parse()
+                        .map_err(|_| (ln, format!("bad element count `{count}`")))?,
+                    props: Vec::new(),
+                })
+            }
             ["property", "list", c, t, name] => {
                 let (Some(c), Some(t)) = (Scalar::parse(c), Scalar::parse(t)) else {
                     return Err((ln, format!("unknown list types in `{line}`")));
@@ -205,16 +217,41 @@ fn parse_ply(data: &[u8]) -> Result<v1::Mesh, (Option<u64>, String)> {
         if is_vertex && xyz.iter().any(Option::is_none) {
             return Err((None, "vertex element without x, y, z".into()));
         }
+        if el.props.is_empty() {
+            // Nothing to read, however many the header claims.
+            continue;
+        }
+        // Every item takes at least one byte (binary) or one token (ascii) of the body, so a
+        // count beyond the file's size is a damaged header, not a reason to loop or allocate.
+        if el.count > data.len() {
+            return Err((
+                None,
+                format!(
+                    "element `{}` claims {} items but the file has {} bytes",
+                    el.name,
+                    el.count,
+                    data.len()
+                ),
+            ));
+        }
         let mut vals = vec![0f64; el.props.len()];
         for _ in 0..el.count {
             for (k, p) in el.props.iter().enumerate() {
                 match p {
                     Property::Scalar(_, t) => vals[k] = body.value(*t).map_err(|e| (None, e))?,
                     Property::List(name, ct, it) => {
-                        let n = body.value(*ct).map_err(|e| (None, e))? as usize;
+                        let n = body.value(*ct).map_err(|e| (None, e))?;
+                        let n = whole(n, data.len()).ok_or_else(|| {
+                            (None, format!("list `{name}` claims {n} items (a whole number up to the file size)"))
+                        })?;
+                        // Bounded by the file size above; the list still has to be there.
                         let mut idx = Vec::with_capacity(n);
                         for _ in 0..n {
-                            idx.push(body.value(*it).map_err(|e| (None, e))? as u32);
+                            let v = body.value(*it).map_err(|e| (None, e))?;
+                            let i = whole(v, u32::MAX as usize).ok_or_else(|| {
+                                (None, format!("list `{name}` holds {v}, not a vertex index"))
+                            })?;
+                            idx.push(i as u32);
                         }
                         if is_face && (name == "vertex_indices" || name == "vertex_index") {
                             for j in 1..n.saturating_sub(1) {

@@ -168,11 +168,12 @@ impl Trajectory {
                 PoseAt::OutOfRange { outside_ns }
             }
         };
+        // Times are any i64 a file holds: differences saturate instead of overflowing.
         if t_ns <= first.t_ns {
-            return end(first, first.t_ns - t_ns);
+            return end(first, first.t_ns.saturating_sub(t_ns));
         }
         if t_ns >= last.t_ns {
-            return end(last, t_ns - last.t_ns);
+            return end(last, t_ns.saturating_sub(last.t_ns));
         }
         // First sample strictly after t; it exists and is not the first one here.
         let i = s.partition_point(|x| x.t_ns <= t_ns);
@@ -183,11 +184,12 @@ impl Trajectory {
                 gravity: a.gravity_world,
             };
         }
-        let gap = b.t_ns - a.t_ns;
+        let gap = b.t_ns.saturating_sub(a.t_ns);
         if gap > max_gap_ns {
             return PoseAt::Gap { gap_ns: gap };
         }
-        let f = (t_ns - a.t_ns) as f64 / gap as f64;
+        let f = (i128::from(t_ns) - i128::from(a.t_ns)) as f64
+            / (i128::from(b.t_ns) - i128::from(a.t_ns)) as f64;
         PoseAt::Interpolated {
             pose: interpolate_pose(&a.t_world_device, &b.t_world_device, f),
             gravity: if f < 0.5 {

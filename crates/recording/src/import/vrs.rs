@@ -29,6 +29,9 @@ pub const TOOLS_DIR_ENV: &str = "EGOVOX_TOOLS_DIR";
 pub const PYTHON_ENV: &str = "EGOVOX_PYTHON";
 /// Exit code of the exporter when projectaria-tools (or numpy) cannot be imported.
 const EXIT_MISSING_MODULE: i32 = 3;
+/// Largest frame the exporter may announce (Aria RGB at full resolution, 2880 x 2880 x 3, is
+/// 25 MB); the bytes are allocated before they are read.
+const MAX_FRAME_BYTES: u64 = 1 << 30;
 /// Bytes of the exporter's stderr kept for error messages.
 const STDERR_TAIL: usize = 4096;
 
@@ -311,8 +314,15 @@ impl VrsExport {
             other => return Err(self.fail(format!("unsupported pixel type {other:?}"))),
         };
         let elem = if pixel == PixelType::U8 { 1 } else { 2 };
-        if n != w * h * c * elem {
+        // The sizes are any u64 the record holds: checked, so a bad record is an error.
+        let size = [h, c, elem].iter().try_fold(w, |a, &b| a.checked_mul(b));
+        if size != Some(n) {
             return Err(self.fail(format!("frame of {w}x{h}x{c} announces {n} bytes")));
+        }
+        if n > MAX_FRAME_BYTES || u32::try_from(w.max(h).max(c)).is_err() {
+            return Err(self.fail(format!(
+                "frame of {w}x{h}x{c} ({n} bytes) is over the limit of {MAX_FRAME_BYTES} bytes"
+            )));
         }
         let mut data = vec![0u8; n as usize];
         if let Err(e) = self.stdout.read_exact(&mut data) {
