@@ -445,26 +445,33 @@ fn summarize(
     recording: &Path,
 ) -> serde_json::Value {
     let recording = recording.display().to_string();
-    // Growth: the median window peak of the last three windows against that of the first
-    // three after the warm-up. A leak raises every later peak; one burst moves neither median.
-    let after: Vec<&Sample> = samples.iter().filter(|s| s.t_s >= args.warmup).collect();
+    // Growth: the median window peak over the last third of the samples after the warm-up
+    // against that over the first third. A leak raises the later peaks; single bursts and the
+    // allocate-and-free cycle of the snippets move neither median. The sample taken after the
+    // drain (nodes ended, memory freed) is left out.
+    let running: &[Sample] = match samples.split_last() {
+        Some((last, rest)) if last.t_s > args.duration => rest,
+        _ => samples,
+    };
+    let after: Vec<&Sample> = running.iter().filter(|s| s.t_s >= args.warmup).collect();
     let max_rss = samples.iter().map(|s| s.rss_peak_mb).fold(0.0, f64::max);
-    let rss = if after.len() >= 6 {
-        let median3 = |w: &[&Sample]| {
+    let third = after.len() / 3;
+    let rss = if third >= 2 {
+        let median = |w: &[&Sample]| {
             let mut v: Vec<f64> = w.iter().map(|s| s.rss_peak_mb).collect();
             v.sort_by(f64::total_cmp);
             v[v.len() / 2]
         };
-        let (first, last) = (&after[..3], &after[after.len() - 3..]);
-        let (b, e) = (median3(first), median3(last));
+        let (first, last) = (&after[..third], &after[after.len() - third..]);
+        let (b, e) = (median(first), median(last));
         json!({
             "baseline_mb": b,
-            "baseline_t_s": [first[0].t_s, first[2].t_s],
+            "baseline_t_s": [first[0].t_s, first[third - 1].t_s],
             "end_mb": e,
-            "end_t_s": [last[0].t_s, last[2].t_s],
+            "end_t_s": [last[0].t_s, last[third - 1].t_s],
             "max_mb": max_rss,
             "growth": (e - b) / b.max(1e-9),
-            "method": "median of the window peaks of the last 3 windows vs the first 3 after the warm-up",
+            "method": "median window peak of the last third of the samples after the warm-up vs the first third",
         })
     } else {
         json!({
@@ -550,7 +557,7 @@ fn print_summary(s: &serde_json::Value) {
     let r = &s["rss"];
     match r["growth"].as_f64() {
         Some(g) => println!(
-            "  load average {:.1} (machine) | RSS (window peaks) {:.0} MB after the warm-up ({:.0} s) -> {:.0} MB at the end: {:+.2} %; max {:.0} MB; CPU {:.2} cores on average",
+            "  load average {:.1} (machine) | RSS (median window peak) {:.0} MB in the first third after the warm-up (from {:.0} s) -> {:.0} MB in the last third: {:+.2} %; max {:.0} MB; CPU {:.2} cores on average",
             f(&s["load1_mean"]),
             f(&r["baseline_mb"]),
             f(&r["baseline_t_s"][0]),

@@ -130,7 +130,9 @@ impl ReplayHandle {
             Ok(v1::ReplayOp::Step) => c.steps += u64::from(cmd.steps.max(1)),
             Ok(v1::ReplayOp::Seek) => {
                 if cmd.seek_s.is_finite() && cmd.seek_s >= 0.0 {
-                    c.seek_to = Some(c.status.start_ns + (cmd.seek_s * 1e9) as u64);
+                    // A seek past the end (even 1e12 s) goes to the end; the cast saturates.
+                    let to = c.status.start_ns.saturating_add((cmd.seek_s * 1e9) as u64);
+                    c.seek_to = Some(to.min(c.status.end_ns.max(c.status.start_ns)));
                 } else {
                     error = format!("seek_s must be a finite number >= 0, got {}", cmd.seek_s);
                 }
@@ -640,5 +642,32 @@ impl SinkProgress {
     async fn wait_eos(&self, nodes: &[String], timeout: Duration) -> anyhow::Result<()> {
         self.wait(nodes, "end of stream", timeout, |p| p.end_of_stream)
             .await
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn seeks_are_bounded_and_bad_ones_refused() {
+        let h = ReplayHandle::default();
+        {
+            let mut c = h.lock();
+            c.status.start_ns = 5_000_000_000;
+            c.status.end_ns = 65_000_000_000;
+        }
+        let seek = |s: f64| v1::ReplayCommand {
+            op: v1::ReplayOp::Seek as i32,
+            seek_s: s,
+            ..Default::default()
+        };
+        assert!(h.apply(&seek(1e12)).error.is_empty());
+        assert_eq!(h.lock().seek_to, Some(65_000_000_000));
+        assert!(h.apply(&seek(2.5)).error.is_empty());
+        assert_eq!(h.lock().seek_to, Some(7_500_000_000));
+        for bad in [-1.0, f64::NAN, f64::INFINITY] {
+            assert!(!h.apply(&seek(bad)).error.is_empty(), "{bad}");
+        }
     }
 }
