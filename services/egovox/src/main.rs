@@ -8,6 +8,7 @@ mod bench_val;
 mod cli;
 mod demo;
 mod eval_cmd;
+mod heap;
 mod import_cmd;
 mod sim_cmd;
 mod soak;
@@ -22,7 +23,11 @@ use egovox_proto::v1;
 
 use cli::{Cli, Command, ControlOp, FuserSourceArg, NodeCommand};
 
+#[global_allocator]
+static ALLOCATOR: heap::Counting = heap::Counting;
+
 fn main() -> std::process::ExitCode {
+    heap::limit_arenas();
     let cli = Cli::parse();
     init_tracing(cli.verbose);
     let runtime = match tokio::runtime::Builder::new_multi_thread()

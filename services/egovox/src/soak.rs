@@ -159,6 +159,13 @@ struct Sample {
     /// Highest RSS of the window (read every 100 ms): the working set's high-water mark,
     /// steadier than one reading, which lands anywhere in a snippet's allocate-and-free cycle.
     rss_peak_mb: f64,
+    /// Heap bytes allocated and not freed at the sample (the process's own data; RSS minus
+    /// this is what the allocator holds, code, stacks and mapped files).
+    heap_live_mb: f64,
+    /// Highest live heap of the window.
+    heap_peak_mb: f64,
+    /// Allocation calls in the window, per second.
+    allocs_per_s: f64,
     /// CPU time over wall time in the window (1.0 = one core busy).
     cpu_cores: f64,
     threads: u64,
@@ -191,6 +198,10 @@ struct Sampler {
     last: ReplayStatus,
     /// Highest RSS since the last sample.
     peak_rss: u64,
+    /// Highest live heap since the last sample.
+    peak_heap: u64,
+    /// Allocation calls at the last sample.
+    allocations: u64,
 }
 
 impl Sampler {
@@ -207,6 +218,8 @@ impl Sampler {
             samples: Vec::new(),
             last: ReplayStatus::default(),
             peak_rss: 0,
+            peak_heap: 0,
+            allocations: crate::heap::allocations(),
         }
     }
 
@@ -235,6 +248,7 @@ impl Sampler {
             return false;
         }
         self.peak_rss = self.peak_rss.max(proc_usage().rss_bytes);
+        self.peak_heap = self.peak_heap.max(crate::heap::live_bytes());
         let t = self.started.elapsed().as_secs_f64();
         if t >= self.next_s {
             self.sample(status);
@@ -279,12 +293,21 @@ impl Sampler {
         }
         let peak = self.peak_rss.max(usage.rss_bytes);
         self.peak_rss = 0;
+        let heap = crate::heap::live_bytes();
+        let heap_peak = self.peak_heap.max(heap);
+        self.peak_heap = 0;
+        let allocations = crate::heap::allocations();
+        let allocs_per_s = allocations.saturating_sub(self.allocations) as f64 / wall;
+        self.allocations = allocations;
         self.samples.push(Sample {
             t_s: self.started.elapsed().as_secs_f64(),
             loops: status.loops,
             replayed: status.published,
             rss_mb: usage.rss_bytes as f64 / 1e6,
             rss_peak_mb: peak as f64 / 1e6,
+            heap_live_mb: heap as f64 / 1e6,
+            heap_peak_mb: heap_peak as f64 / 1e6,
+            allocs_per_s,
             cpu_cores,
             threads: usage.threads,
             load1: std::fs::read_to_string("/proc/loadavg")
@@ -315,11 +338,12 @@ fn print_sample(s: &Sample) {
         .map(|w| w.rejected + w.decode_errors)
         .sum();
     eprintln!(
-        "[{:>7.1}s] pass {} | {} replayed | rss {:.0} MB, cpu {:.2} cores | ms p50/p99: {} | dropped {dropped}, rejected {rejected}, ticks superseded {ticks}",
+        "[{:>7.1}s] pass {} | {} replayed | rss {:.0} MB, heap {:.0} MB, cpu {:.2} cores | ms p50/p99: {} | dropped {dropped}, rejected {rejected}, ticks superseded {ticks}",
         s.t_s,
         s.loops + 1,
         s.replayed,
         s.rss_mb,
+        s.heap_live_mb,
         s.cpu_cores,
         stages.join(", ")
     );
@@ -456,30 +480,48 @@ fn summarize(
     let after: Vec<&Sample> = running.iter().filter(|s| s.t_s >= args.warmup).collect();
     let max_rss = samples.iter().map(|s| s.rss_peak_mb).fold(0.0, f64::max);
     let third = after.len() / 3;
-    let rss = if third >= 2 {
-        let median = |w: &[&Sample]| {
-            let mut v: Vec<f64> = w.iter().map(|s| s.rss_peak_mb).collect();
+    let (rss, heap) = if third >= 2 {
+        let median = |w: &[&Sample], get: fn(&Sample) -> f64| {
+            let mut v: Vec<f64> = w.iter().map(|s| get(s)).collect();
             v.sort_by(f64::total_cmp);
             v[v.len() / 2]
         };
         let (first, last) = (&after[..third], &after[after.len() - third..]);
-        let (b, e) = (median(first), median(last));
-        json!({
-            "baseline_mb": b,
-            "baseline_t_s": [first[0].t_s, first[third - 1].t_s],
-            "end_mb": e,
-            "end_t_s": [last[0].t_s, last[third - 1].t_s],
-            "max_mb": max_rss,
-            "growth": (e - b) / b.max(1e-9),
-            "method": "median window peak of the last third of the samples after the warm-up vs the first third",
-        })
+        let (b, e) = (
+            median(first, |s| s.rss_peak_mb),
+            median(last, |s| s.rss_peak_mb),
+        );
+        let (hb, he) = (
+            median(first, |s| s.heap_peak_mb),
+            median(last, |s| s.heap_peak_mb),
+        );
+        (
+            json!({
+                "baseline_mb": b,
+                "baseline_t_s": [first[0].t_s, first[third - 1].t_s],
+                "end_mb": e,
+                "end_t_s": [last[0].t_s, last[third - 1].t_s],
+                "max_mb": max_rss,
+                "growth": (e - b) / b.max(1e-9),
+                "method": "median window peak of the last third of the samples after the warm-up vs the first third",
+            }),
+            json!({
+                "baseline_mb": hb,
+                "end_mb": he,
+                "growth": (he - hb) / hb.max(1e-9),
+                "method": "as rss, on the live heap bytes (allocated, not freed)",
+            }),
+        )
     } else {
-        json!({
-            "end_mb": samples.last().map(|e| e.rss_peak_mb),
-            "max_mb": max_rss,
-            "growth": null,
-            "note": "fewer than 6 samples after the warm-up: growth not measured",
-        })
+        (
+            json!({
+                "end_mb": samples.last().map(|e| e.rss_peak_mb),
+                "max_mb": max_rss,
+                "growth": null,
+                "note": "fewer than 6 samples after the warm-up: growth not measured",
+            }),
+            json!({ "growth": null }),
+        )
     };
     let mut stages = serde_json::Map::new();
     for n in nodes {
@@ -534,6 +576,7 @@ fn summarize(
         "passes": samples.last().map_or(0, |s| s.loops + 1),
         "replayed": samples.last().map_or(0, |s| s.replayed),
         "rss": rss,
+        "heap": heap,
         "cpu_cores_mean": cpu.iter().sum::<f64>() / cpu.len().max(1) as f64,
         "load1_mean": samples.iter().map(|s| s.load1).sum::<f64>() / samples.len().max(1) as f64,
         "stages": stages,
@@ -570,6 +613,15 @@ fn print_summary(s: &serde_json::Value) {
             "  RSS {:.0} MB at the end (too few samples after the warm-up to measure growth)",
             f(&r["end_mb"])
         ),
+    }
+    let h = &s["heap"];
+    if let Some(g) = h["growth"].as_f64() {
+        println!(
+            "  live heap (median window peak) {:.0} MB -> {:.0} MB: {:+.2} % (RSS minus live heap is what the allocator keeps, code and stacks)",
+            f(&h["baseline_mb"]),
+            f(&h["end_mb"]),
+            100.0 * g
+        );
     }
     println!(
         "  {:<10} {:>8} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8}",
@@ -638,7 +690,7 @@ fn plot(samples: &[Sample], path: &Path) -> anyhow::Result<()> {
             })
             .collect()
     };
-    let mut rss_chart = chart("process RSS", "MB");
+    let mut rss_chart = chart("process RSS and live heap", "MB");
     let top = samples.iter().map(|s| s.rss_peak_mb).fold(0.0, f64::max);
     rss_chart.y_range = Some((0.0, (top * 1.1).max(1.0)));
     let mut cpu_chart = chart("CPU (egovox) and load (machine)", "cores");
@@ -664,6 +716,7 @@ fn plot(samples: &[Sample], path: &Path) -> anyhow::Result<()> {
             &[
                 one("peak of the window", &|s| s.rss_peak_mb),
                 one("at the sample", &|s| s.rss_mb),
+                one("live heap, peak of the window", &|s| s.heap_peak_mb),
             ],
         ),
         line_chart(
