@@ -10,6 +10,7 @@
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
+use super::conv3d_direct;
 use super::gemm_util::{MatRef, sgemm};
 use super::{OpsError, SyncPtr, f32_slice, prepare};
 
@@ -253,8 +254,25 @@ unsafe fn col2vol_add(g: &ConvGeom, col: &[f32], r0: usize, r1: usize, dx: SyncP
     }
 }
 
-/// Forward for one batch item: `out` is `c_out x n_out`.
+/// Forward for one batch item: `out` is `c_out x n_out`. Stride-1 convolutions on AVX-512 CPUs
+/// take the direct kernel, the others vol2col + GEMM.
 pub(crate) fn forward_item(
+    g: &ConvGeom,
+    x: &[f32],
+    w: &[f32],
+    bias: Option<&[f32]>,
+    relu: bool,
+    out: &mut [f32],
+) {
+    if conv3d_direct::applies(g) {
+        conv3d_direct::forward_item(g, x, w, bias, relu, out);
+    } else {
+        forward_item_gemm(g, x, w, bias, relu, out);
+    }
+}
+
+/// [`forward_item`] by vol2col + GEMM (any stride).
+pub(crate) fn forward_item_gemm(
     g: &ConvGeom,
     x: &[f32],
     w: &[f32],

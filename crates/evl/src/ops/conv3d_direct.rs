@@ -1,0 +1,421 @@
+//! Direct stride-1 3D convolution on AVX-512, without a vol2col buffer.
+//!
+//! The GEMM path copies every input value `k^3` times into a column buffer before multiplying;
+//! at 32 channels that copy costs about as much as a third of the multiply. Here each output
+//! row `(d, h)` is computed straight from the input: for a block of [`CB`] output channels and
+//! two 16-wide vectors of `w` positions, the accumulators (16 zmm registers) stay
+//! in registers over all input channels and kernel offsets; per offset the kernel loads the
+//! two input vectors of the shifted input row once (masked at the `W` borders, so no padded
+//! copy of the input is made) and does `CB x NV` fused multiply-adds with broadcast weights.
+//! Kernel offsets whose input plane or row falls into the `D`/`H` zero padding are skipped.
+//! Work is split over rayon in chunks of output rows; every row's outputs are written by one
+//! thread, so the result does not depend on the thread count.
+//!
+//! The input gradient of a stride-1 convolution is itself a stride-1 forward convolution (of `dY`
+//! with the flipped, channel-transposed kernel), so `dX` runs on this kernel too.
+//!
+//! `EGOVOX_CONV3D=gemm` turns this path off (for side-by-side measurements and tests).
+
+use std::sync::OnceLock;
+
+use rayon::prelude::*;
+
+use super::SyncPtr;
+use super::conv3d::ConvGeom;
+
+/// Output channels per register block.
+const CB: usize = 8;
+/// f32 lanes of one zmm register.
+const LANES: usize = 16;
+/// Widest kernel along `W` the stack-allocated mask table holds.
+const MAX_KW: usize = 8;
+/// Output rows per parallel work item.
+const ROWS_PER_ITEM: usize = 16;
+
+fn enabled() -> bool {
+    static ON: OnceLock<bool> = OnceLock::new();
+    *ON.get_or_init(|| {
+        let forced_off = std::env::var("EGOVOX_CONV3D").is_ok_and(|v| v == "gemm");
+        !forced_off && cpu_has_avx512()
+    })
+}
+
+#[cfg(target_arch = "x86_64")]
+fn cpu_has_avx512() -> bool {
+    std::arch::is_x86_feature_detected!("avx512f")
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn cpu_has_avx512() -> bool {
+    false
+}
+
+/// Whether the direct kernel computes this convolution on this CPU.
+pub(crate) fn applies(g: &ConvGeom) -> bool {
+    g.stride == [1; 3]
+        && g.c_out.is_multiple_of(CB)
+        && g.k[2] <= MAX_KW
+        && g.k != [1; 3]
+        && g.out_dims.iter().all(|&o| o > 0)
+        && enabled()
+}
+
+/// Forward of one batch item (`out`: `c_out x n_out`, overwritten). The caller checks
+/// [`applies`] first.
+pub(crate) fn forward_item(
+    g: &ConvGeom,
+    x: &[f32],
+    w: &[f32],
+    bias: Option<&[f32]>,
+    relu: bool,
+    out: &mut [f32],
+) {
+    assert!(
+        applies(g),
+        "direct conv3d called for an unsupported geometry"
+    );
+    assert_eq!(x.len(), g.c_in * g.n_in(), "direct conv3d: input size");
+    assert_eq!(w.len(), g.c_out * g.k_len(), "direct conv3d: weight size");
+    assert_eq!(out.len(), g.c_out * g.n_out(), "direct conv3d: output size");
+    if let Some(b) = bias {
+        assert_eq!(b.len(), g.c_out, "direct conv3d: bias size");
+    }
+    let wt = block_weights(g, w);
+    run(g, x, &wt, bias, relu, out);
+}
+
+/// Weights reordered to `[co_block][ci][kd][kh][kw][CB]`, so the `CB` weights one input value
+/// is multiplied with are adjacent.
+fn block_weights(g: &ConvGeom, w: &[f32]) -> Vec<f32> {
+    let kvol = g.k[0] * g.k[1] * g.k[2];
+    let k_len = g.k_len();
+    let mut wt = vec![0f32; w.len()];
+    for co in 0..g.c_out {
+        let (blk, i) = (co / CB, co % CB);
+        for ck in 0..k_len {
+            wt[(blk * k_len + ck) * CB + i] = w[co * k_len + ck];
+        }
+    }
+    debug_assert_eq!(kvol * g.c_in, k_len);
+    wt
+}
+
+fn run(g: &ConvGeom, x: &[f32], wt: &[f32], bias: Option<&[f32]>, relu: bool, out: &mut [f32]) {
+    let [od, oh, _] = g.out_dims;
+    let out_ptr = SyncPtr(out.as_mut_ptr());
+    // Items run over `d` inside a band of `ROWS_PER_ITEM` rows: rayon hands each thread a
+    // contiguous range of items, so the next item (d + 1) finds two of its three input planes'
+    // rows of the band still in cache.
+    let bands = oh.div_ceil(ROWS_PER_ITEM);
+    (0..bands * od).into_par_iter().for_each(|item| {
+        let (band, d) = (item / od, item % od);
+        let h0 = band * ROWS_PER_ITEM;
+        let h1 = (h0 + ROWS_PER_ITEM).min(oh);
+        // SAFETY: `applies` (checked by the callers) includes AVX-512F support; the sizes
+        // were asserted by `forward_item`; rows (d, h0..h1) of every channel belong to this item.
+        unsafe { rows_x86(g, x, wt, bias, relu, out_ptr, d, h0, h1) };
+    });
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+#[allow(clippy::too_many_arguments)]
+unsafe fn rows_x86(
+    _g: &ConvGeom,
+    _x: &[f32],
+    _wt: &[f32],
+    _bias: Option<&[f32]>,
+    _relu: bool,
+    _out: SyncPtr,
+    _d: usize,
+    _h0: usize,
+    _h1: usize,
+) {
+    unreachable!("the direct conv3d kernel needs x86_64 (applies() is false elsewhere)")
+}
+
+/// All output channels of output rows `(d, h0..h1)`.
+///
+/// # Safety
+/// AVX-512F must be available; `x`, `wt` and `out` must have the sizes of `g`; no other thread
+/// writes those rows of `out`.
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx512f")]
+unsafe fn rows_x86(
+    g: &ConvGeom,
+    x: &[f32],
+    wt: &[f32],
+    bias: Option<&[f32]>,
+    relu: bool,
+    out: SyncPtr,
+    d: usize,
+    h0: usize,
+    h1: usize,
+) {
+    let ow = g.out_dims[2];
+    let nvec = ow.div_ceil(LANES);
+    let k_len = g.k_len();
+    for blk in 0..g.c_out / CB {
+        let wb = &wt[blk * k_len * CB..(blk + 1) * k_len * CB];
+        for h in h0..h1 {
+            // Two vectors per pass (16 accumulators); three would need more than the 32 zmm
+            // registers with the loaded inputs and spill.
+            let mut v0 = 0;
+            while v0 < nvec {
+                let job = RowJob {
+                    g,
+                    x,
+                    wt: wb,
+                    co0: blk * CB,
+                    d,
+                    h,
+                    w0: v0 * LANES,
+                };
+                // SAFETY: forwarded from this function's contract.
+                unsafe {
+                    // The common 3-wide kernel gets its own copy with the column loop unrolled,
+                    // so its masks and offsets stay in registers.
+                    match (nvec - v0 >= 2, g.k[2] == 3) {
+                        (true, true) => kernel::<2, 3>(&job, bias, relu, out),
+                        (true, false) => kernel::<2, 0>(&job, bias, relu, out),
+                        (false, true) => kernel::<1, 3>(&job, bias, relu, out),
+                        (false, false) => kernel::<1, 0>(&job, bias, relu, out),
+                    }
+                }
+                v0 += 2;
+            }
+        }
+    }
+}
+
+/// One register block: output channels `co0..co0 + CB` of row `(d, h)` from `w0`.
+struct RowJob<'a> {
+    g: &'a ConvGeom,
+    x: &'a [f32],
+    /// This channel block's weights, `[ci][kd][kh][kw][CB]`.
+    wt: &'a [f32],
+    co0: usize,
+    d: usize,
+    h: usize,
+    w0: usize,
+}
+
+/// Lanes `l` of the vector starting at input column `start` with `0 <= start + l < iw` and output
+/// column `w0 + l < ow`.
+#[inline(always)]
+fn lane_mask(start: isize, iw: usize, out_left: usize) -> u16 {
+    let lo = (-start).clamp(0, LANES as isize) as u32;
+    let hi = (iw as isize - start).clamp(0, LANES as isize) as u32;
+    let hi = hi.min(out_left.min(LANES) as u32);
+    if hi <= lo {
+        return 0;
+    }
+    let upto = if hi == 16 { u16::MAX } else { (1u16 << hi) - 1 };
+    upto & !((1u16 << lo) - 1)
+}
+
+/// # Safety
+/// As [`rows_x86`]; `KW` is 0 or `g.k[2]`; `job.w0 + 16 * NV` may exceed `ow` (the tail is
+/// masked).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn kernel<const NV: usize, const KW: usize>(
+    job: &RowJob<'_>,
+    bias: Option<&[f32]>,
+    relu: bool,
+    out: SyncPtr,
+) {
+    use std::arch::x86_64::*;
+    let g = job.g;
+    let [id, ih, iw] = g.in_dims;
+    let [kd, kh, _] = g.k;
+    // KW > 0: the kernel width known at compile time (equal to g.k[2], checked by the caller).
+    let kw = if KW > 0 { KW } else { g.k[2] };
+    let [pd, ph, pw] = g.pad;
+    let [_, oh, ow] = g.out_dims;
+    let n_in = id * ih * iw;
+    let n_out = g.n_out();
+    let kvol = kd * kh * kw;
+
+    // Load masks and column offsets per kernel column and vector.
+    let mut masks = [[0u16; NV]; MAX_KW];
+    let mut starts = [[0isize; NV]; MAX_KW];
+    for c in 0..kw {
+        for j in 0..NV {
+            let wv = job.w0 + j * LANES;
+            let start = wv as isize + c as isize - pw as isize;
+            starts[c][j] = start;
+            masks[c][j] = lane_mask(start, iw, ow.saturating_sub(wv));
+        }
+    }
+
+    let mut acc = [[_mm512_setzero_ps(); NV]; CB];
+    let xp = job.x.as_ptr();
+    let wp = job.wt.as_ptr();
+    for ci in 0..g.c_in {
+        for a in 0..kd {
+            let di = (job.d + a) as isize - pd as isize;
+            if di < 0 || di >= id as isize {
+                continue;
+            }
+            for b in 0..kh {
+                let hi = (job.h + b) as isize - ph as isize;
+                if hi < 0 || hi >= ih as isize {
+                    continue;
+                }
+                let row = ci * n_in + (di as usize * ih + hi as usize) * iw;
+                let wk = (ci * kvol + (a * kh + b) * kw) * CB;
+                for c in 0..kw {
+                    let mut xv = [_mm512_setzero_ps(); NV];
+                    for j in 0..NV {
+                        // SAFETY: masked-off lanes are not read; the others index
+                        // `row + start + l` with `0 <= start + l < iw`, inside `x`.
+                        xv[j] = unsafe {
+                            _mm512_maskz_loadu_ps(
+                                masks[c][j],
+                                xp.wrapping_offset(row as isize + starts[c][j]),
+                            )
+                        };
+                    }
+                    // SAFETY: `wk + c*CB + CB <= wt.len()` by the weight layout.
+                    let wc = unsafe { wp.add(wk + c * CB) };
+                    for (i, acc_i) in acc.iter_mut().enumerate() {
+                        let wv = _mm512_set1_ps(unsafe { *wc.add(i) });
+                        for j in 0..NV {
+                            acc_i[j] = _mm512_fmadd_ps(wv, xv[j], acc_i[j]);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    let pos = (job.d * oh + job.h) * ow;
+    for (i, acc_i) in acc.iter().enumerate() {
+        let co = job.co0 + i;
+        let bv = _mm512_set1_ps(bias.map_or(0.0, |b| b[co]));
+        for (j, a) in acc_i.iter().enumerate() {
+            let wv = job.w0 + j * LANES;
+            if wv >= ow {
+                break;
+            }
+            let left = (ow - wv).min(LANES) as u32;
+            let m = if left == 16 {
+                u16::MAX
+            } else {
+                (1u16 << left) - 1
+            };
+            let mut v = _mm512_add_ps(*a, bv);
+            if relu {
+                v = _mm512_max_ps(v, _mm512_setzero_ps());
+            }
+            // SAFETY: lanes `wv..wv + left` of row `pos` in channel `co` are inside `out` and
+            // belong to this work item.
+            unsafe {
+                _mm512_mask_storeu_ps(out.0.add(co * n_out + pos + wv), m, v);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ops::conv3d::{Conv3dConfig, forward_item_gemm};
+
+    fn fill(n: usize, seed: u32) -> Vec<f32> {
+        let mut s = seed.wrapping_mul(2_654_435_761).max(1);
+        (0..n)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 17;
+                s ^= s << 5;
+                (s as f32 / u32::MAX as f32) * 2.0 - 1.0
+            })
+            .collect()
+    }
+
+    /// The direct kernel equals the vol2col + GEMM path (itself tested against a naive
+    /// convolution and finite differences) on odd widths, borders, kernels and channel counts.
+    #[test]
+    fn direct_equals_gemm_path() {
+        if !cpu_has_avx512() {
+            eprintln!("skipped: no AVX-512F on this CPU, the direct kernel is never used here");
+            return;
+        }
+        /// (c_in, c_out, dims, kernel, padding)
+        type Case = (usize, usize, [usize; 3], [usize; 3], [usize; 3]);
+        let cases: &[Case] = &[
+            (3, 8, [5, 6, 7], [3, 3, 3], [1, 1, 1]),
+            (16, 16, [8, 8, 16], [3, 3, 3], [1, 1, 1]),
+            (32, 32, [6, 5, 32], [3, 3, 3], [1, 1, 1]),
+            (8, 24, [4, 4, 48], [3, 3, 3], [0, 0, 0]),
+            (5, 8, [3, 4, 64], [3, 3, 3], [1, 1, 1]),
+            (4, 16, [4, 3, 70], [1, 3, 3], [0, 1, 1]),
+            (6, 8, [7, 7, 9], [5, 5, 5], [2, 2, 2]),
+            (2, 8, [5, 5, 20], [3, 2, 4], [1, 0, 3]),
+            (7, 8, [2, 2, 1], [3, 3, 3], [1, 1, 1]),
+        ];
+        for (n, &(c_in, c_out, dims, k, pad)) in cases.iter().enumerate() {
+            let cfg = Conv3dConfig {
+                stride: [1; 3],
+                padding: pad,
+            };
+            let g = ConvGeom::new(c_in, dims, c_out, k, cfg).unwrap();
+            assert!(applies(&g), "case {n} should take the direct kernel");
+            let x = fill(c_in * g.n_in(), 1 + n as u32);
+            let w = fill(c_out * g.k_len(), 100 + n as u32);
+            let b = fill(c_out, 200 + n as u32);
+            for (bias, relu) in [(None, false), (Some(b.as_slice()), true)] {
+                let mut direct = vec![f32::NAN; c_out * g.n_out()];
+                let mut gemm = vec![f32::NAN; c_out * g.n_out()];
+                forward_item(&g, &x, &w, bias, relu, &mut direct);
+                forward_item_gemm(&g, &x, &w, bias, relu, &mut gemm);
+                for (i, (d, r)) in direct.iter().zip(&gemm).enumerate() {
+                    assert!(
+                        (d - r).abs() <= 1e-4 * (1.0 + r.abs()),
+                        "case {n} (bias {}, relu {relu}) output {i}: direct {d}, gemm {r}",
+                        bias.is_some()
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn geometries_it_does_not_take() {
+        let g = |c_out, k, stride| {
+            ConvGeom::new(
+                4,
+                [8, 8, 8],
+                c_out,
+                k,
+                Conv3dConfig {
+                    stride,
+                    padding: [1; 3],
+                },
+            )
+            .unwrap()
+        };
+        assert!(
+            !applies(&g(12, [3; 3], [1; 3])),
+            "c_out not a multiple of 8"
+        );
+        assert!(!applies(&g(16, [3; 3], [2; 3])), "strided");
+        assert!(!applies(&g(16, [1; 3], [1; 3])), "pointwise stays a GEMM");
+    }
+
+    #[test]
+    fn lane_masks_cover_exactly_the_valid_columns() {
+        // Row of 20 inputs, 20 outputs (padding 1, kernel 3): first vector, offset c = 0 reads
+        // column -1 in lane 0 (masked).
+        assert_eq!(lane_mask(-1, 20, 20), 0xFFFE);
+        assert_eq!(lane_mask(0, 20, 20), 0xFFFF);
+        // Second vector starts at 16: 4 outputs left, input columns 16..20 valid.
+        assert_eq!(lane_mask(16, 20, 4), 0x000F);
+        // Offset c = 2 of the second vector reads 17..21: column 20 is padding.
+        assert_eq!(lane_mask(17, 20, 4), 0x0007);
+        assert_eq!(lane_mask(25, 20, 4), 0);
+        assert_eq!(lane_mask(-20, 20, 16), 0);
+    }
+}
