@@ -478,6 +478,15 @@ pub(crate) fn backward_input_item(g: &ConvGeom, dy: &[f32], w: &[f32], dx: &mut 
 
 /// Weight gradient for one batch item, added into `dw` (`c_out x k_len`).
 pub(crate) fn backward_weight_item(g: &ConvGeom, x: &[f32], dy: &[f32], dw: &mut [f32]) {
+    if conv3d_direct::weight_grad_applies(g) {
+        conv3d_direct::backward_weight_item(g, x, dy, dw);
+    } else {
+        backward_weight_item_gemm(g, x, dy, dw);
+    }
+}
+
+/// [`backward_weight_item`] by vol2col + GEMM (any geometry).
+pub(crate) fn backward_weight_item_gemm(g: &ConvGeom, x: &[f32], dy: &[f32], dw: &mut [f32]) {
     let (n_out, k_len) = (g.n_out(), g.k_len());
     let pointwise = g.is_pointwise();
     let ow = g.out_dims[2];
@@ -677,7 +686,7 @@ impl CustomOp3 for Conv3dBiasOp {
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let grad = relu_grad(self.1, res, grad)?;
         let (dx, dw) = grads(self.0, x, w, &grad)?;
-        let db = grad.sum((0, 2, 3, 4))?;
+        let db = channel_sums(&grad)?;
         Ok((dx, dw, Some(db)))
     }
 }
@@ -750,6 +759,39 @@ impl CustomOp2 for Conv3dBackwardWeight {
     }
 }
 
+/// Sum over batch and space per channel of a `B,C,D,H,W` tensor (the bias gradient), summed
+/// per contiguous channel volume (candle's `sum` over dims 0, 2, 3, 4 walks the volume with
+/// strides and took longer than the whole weight gradient).
+fn channel_sums(t: &Tensor) -> Result<Tensor> {
+    let (b, c, d, h, w) = t.dims5()?;
+    let t = t.contiguous()?;
+    let (storage, layout) = t.storage_and_layout();
+    let candle_core::Storage::Cpu(cpu) = &*storage else {
+        return Err(OpsError::Unsupported {
+            op: "conv3d",
+            got: "a non-CPU tensor".to_string(),
+        }
+        .into());
+    };
+    let v = f32_slice("conv3d", cpu, layout)?;
+    let n = d * h * w;
+    let sums: Vec<f32> = (0..c)
+        .into_par_iter()
+        .map(|ch| {
+            let mut acc = 0f64;
+            for bi in 0..b {
+                // f64 accumulation: a channel sums up to millions of values.
+                acc += v[(bi * c + ch) * n..][..n]
+                    .iter()
+                    .map(|&x| x as f64)
+                    .sum::<f64>();
+            }
+            acc as f32
+        })
+        .collect();
+    Tensor::from_vec(sums, c, t.device())
+}
+
 /// The gradients `(dX, dW, dBias)` of [`conv3d`] for an output gradient `dy`, without building an
 /// autograd graph (what the backward pass runs; public for benchmarks and custom training loops).
 pub fn conv3d_backward(
@@ -762,7 +804,7 @@ pub fn conv3d_backward(
     let w = prepare("conv3d", w)?;
     let dy = prepare("conv3d", dy)?;
     let (dx, dw) = grads(cfg, &x, &w, &dy)?;
-    let db = dy.sum((0, 2, 3, 4))?;
+    let db = channel_sums(&dy)?;
     match (dx, dw) {
         (Some(dx), Some(dw)) => Ok((dx, dw, db)),
         _ => Err(OpsError::Config {

@@ -318,6 +318,216 @@ unsafe fn kernel<const NV: usize, const KW: usize>(
     }
 }
 
+/// Whether [`backward_weight_item`] computes the weight gradient of this convolution: stride 1,
+/// a 3x3x3 kernel and output channels in multiples of 16.
+pub(crate) fn weight_grad_applies(g: &ConvGeom) -> bool {
+    g.stride == [1; 3]
+        && g.k == [3; 3]
+        && g.c_out.is_multiple_of(LANES)
+        && g.out_dims.iter().all(|&o| o > 0)
+        && enabled()
+}
+
+/// Number of fixed output-plane partitions of the weight gradient (the sum over them runs in a
+/// fixed order, so the result does not depend on the thread count).
+const DW_PARTS: usize = 8;
+/// Output rows per band of the weight gradient.
+const DW_ROWS: usize = 4;
+
+/// Weight gradient of one batch item, added into `dw` (`c_out x c_in*27`): for every input
+/// channel and kernel plane `a`, the nine `(b, c)` taps times 16 or 32 output channels are
+/// accumulated in registers over a partition's output positions (`dY` transposed to
+/// position-major so a position's output channels are one or two vector loads; the input
+/// zero-padded once so no tap needs a bounds check). The caller checks
+/// [`weight_grad_applies`] first.
+pub(crate) fn backward_weight_item(g: &ConvGeom, x: &[f32], dy: &[f32], dw: &mut [f32]) {
+    assert!(
+        weight_grad_applies(g),
+        "direct conv3d weight gradient: unsupported geometry"
+    );
+    assert_eq!(x.len(), g.c_in * g.n_in(), "direct conv3d: input size");
+    assert_eq!(dy.len(), g.c_out * g.n_out(), "direct conv3d: dY size");
+    assert_eq!(dw.len(), g.c_out * g.k_len(), "direct conv3d: dW size");
+    let (c_in, c_out, n_out) = (g.c_in, g.c_out, g.n_out());
+    let [od, oh, ow] = g.out_dims;
+    // dY transposed: dyt[pos * c_out + co], in blocks of 64 positions (contiguous reads of
+    // each channel, writes within an L1-sized block).
+    const TB: usize = 64;
+    let mut dyt = vec![0f32; dy.len()];
+    dyt.par_chunks_mut(TB * c_out)
+        .enumerate()
+        .for_each(|(blk, dst)| {
+            let p0 = blk * TB;
+            let np = dst.len() / c_out;
+            for co in 0..c_out {
+                for (j, v) in dy[co * n_out + p0..][..np].iter().enumerate() {
+                    dst[j * c_out + co] = *v;
+                }
+            }
+        });
+    // The input with its zero padding: dims od+2, oh+2, ow+2 (stride 1, kernel 3).
+    let pdims = [od + 2, oh + 2, ow + 2];
+    let pn = pdims[0] * pdims[1] * pdims[2];
+    let [id, ih, iw] = g.in_dims;
+    let [pd, ph, pw] = g.pad;
+    let mut xp = vec![0f32; c_in * pn];
+    xp.par_chunks_mut(pn).enumerate().for_each(|(ci, dst)| {
+        for di in 0..id {
+            for hi in 0..ih {
+                let src = &x[ci * id * ih * iw + (di * ih + hi) * iw..][..iw];
+                let row = ((di + pd) * pdims[1] + hi + ph) * pdims[2] + pw;
+                dst[row..row + iw].copy_from_slice(src);
+            }
+        }
+    });
+    let parts = DW_PARTS.min(od);
+    let per = od.div_ceil(parts);
+    // partial[ci][tap][co]
+    let partials: Vec<Vec<f32>> = (0..parts)
+        .into_par_iter()
+        .map(|p| {
+            let mut acc = vec![0f32; c_in * 27 * c_out];
+            let (d0, d1) = (p * per, ((p + 1) * per).min(od));
+            if d0 < d1 {
+                // SAFETY: `weight_grad_applies` includes AVX-512F; the buffers have the sizes
+                // computed above.
+                unsafe { weight_grad_part(g, &xp, pdims, &dyt, d0, d1, &mut acc) };
+            }
+            acc
+        })
+        .collect();
+    let k_len = g.k_len();
+    for part in &partials {
+        for ci in 0..c_in {
+            for tap in 0..27 {
+                let src = &part[(ci * 27 + tap) * c_out..][..c_out];
+                for (co, v) in src.iter().enumerate() {
+                    dw[co * k_len + ci * 27 + tap] += *v;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn weight_grad_part(
+    _g: &ConvGeom,
+    _xp: &[f32],
+    _pdims: [usize; 3],
+    _dyt: &[f32],
+    _d0: usize,
+    _d1: usize,
+    _acc: &mut [f32],
+) {
+    unreachable!("the direct conv3d kernel needs x86_64 (weight_grad_applies() is false elsewhere)")
+}
+
+/// Output planes `d0..d1` of the weight gradient into `acc` (`[ci][27][c_out]`, added to).
+///
+/// # Safety
+/// AVX-512F must be available; `xp` is the padded input (`c_in x pdims`), `dyt` the transposed
+/// `dY` (`n_out x c_out`), `acc` has `c_in * 27 * c_out` values.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn weight_grad_part(
+    g: &ConvGeom,
+    xp: &[f32],
+    pdims: [usize; 3],
+    dyt: &[f32],
+    d0: usize,
+    d1: usize,
+    acc: &mut [f32],
+) {
+    let c_out = g.c_out;
+    let mut cob = 0;
+    while cob < c_out {
+        // SAFETY (both): forwarded from this function's contract.
+        if c_out - cob >= 2 * LANES {
+            unsafe { weight_grad_block::<2>(g, xp, pdims, dyt, d0, d1, cob, acc) };
+            cob += 2 * LANES;
+        } else {
+            unsafe { weight_grad_block::<1>(g, xp, pdims, dyt, d0, d1, cob, acc) };
+            cob += LANES;
+        }
+    }
+}
+
+/// Output channels `cob..cob + 16 * CV` of [`weight_grad_part`].
+///
+/// # Safety
+/// As [`weight_grad_part`]; `cob + 16 * CV <= c_out`.
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx512f")]
+unsafe fn weight_grad_block<const CV: usize>(
+    g: &ConvGeom,
+    xp: &[f32],
+    pdims: [usize; 3],
+    dyt: &[f32],
+    d0: usize,
+    d1: usize,
+    cob: usize,
+    acc: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let c_out = g.c_out;
+    let [_, oh, ow] = g.out_dims;
+    let [_, ph, pw] = pdims;
+    let pn = pdims[0] * ph * pw;
+    let yp = dyt.as_ptr();
+    // A band of DW_ROWS output rows at a time: its dY (at most 4 x 64 positions x 32 channels,
+    // 32 KB) stays in L1 while every input channel and kernel plane passes over it.
+    for d in d0..d1 {
+        let mut h0 = 0;
+        while h0 < oh {
+            let h1 = (h0 + DW_ROWS).min(oh);
+            for ci in 0..g.c_in {
+                for a in 0..3 {
+                    let mut s = [[_mm512_setzero_ps(); CV]; 9];
+                    for h in h0..h1 {
+                        // Padded rows (d + a, h + b) hold the inputs of taps (a, b, *).
+                        let row = |b: usize| ci * pn + ((d + a) * ph + h + b) * pw;
+                        let xr = [row(0), row(1), row(2)].map(|r| xp[r..r + pw].as_ptr());
+                        let pos0 = (d * oh + h) * ow;
+                        for w in 0..ow {
+                            let mut y = [_mm512_setzero_ps(); CV];
+                            for (v, yv) in y.iter_mut().enumerate() {
+                                // SAFETY: position pos0 + w < n_out, channels cob + 16v.. < c_out.
+                                *yv = unsafe {
+                                    _mm512_loadu_ps(yp.add((pos0 + w) * c_out + cob + v * LANES))
+                                };
+                            }
+                            for (b, xrb) in xr.iter().enumerate() {
+                                for c in 0..3 {
+                                    // SAFETY: w + c < ow + 2 = padded row length.
+                                    let xv = _mm512_set1_ps(unsafe { *xrb.add(w + c) });
+                                    for v in 0..CV {
+                                        s[b * 3 + c][v] =
+                                            _mm512_fmadd_ps(xv, y[v], s[b * 3 + c][v]);
+                                    }
+                                }
+                            }
+                        }
+                    }
+                    for (t, sv) in s.iter().enumerate() {
+                        let tap = a * 9 + t;
+                        for (v, vec) in sv.iter().enumerate() {
+                            let dst =
+                                &mut acc[(ci * 27 + tap) * c_out + cob + v * LANES..][..LANES];
+                            // SAFETY: 16 values of `dst` (bounds-checked slice above).
+                            unsafe {
+                                let cur = _mm512_loadu_ps(dst.as_ptr());
+                                _mm512_storeu_ps(dst.as_mut_ptr(), _mm512_add_ps(cur, *vec));
+                            }
+                        }
+                    }
+                }
+            }
+            h0 = h1;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -382,6 +592,47 @@ mod tests {
         }
     }
 
+    /// The direct weight gradient equals the GEMM path's.
+    #[test]
+    fn direct_weight_gradient_equals_gemm_path() {
+        if !cpu_has_avx512() {
+            eprintln!("skipped: no AVX-512F on this CPU, the direct kernel is never used here");
+            return;
+        }
+        type Case = (usize, usize, [usize; 3], [usize; 3]);
+        let cases: &[Case] = &[
+            (3, 16, [5, 6, 7], [1, 1, 1]),
+            (8, 32, [6, 5, 33], [1, 1, 1]),
+            (5, 48, [4, 4, 9], [0, 0, 0]),
+            (4, 64, [9, 3, 4], [1, 0, 1]),
+        ];
+        for (n, &(c_in, c_out, dims, pad)) in cases.iter().enumerate() {
+            let cfg = Conv3dConfig {
+                stride: [1; 3],
+                padding: pad,
+            };
+            let g = ConvGeom::new(c_in, dims, c_out, [3; 3], cfg).unwrap();
+            assert!(
+                weight_grad_applies(&g),
+                "case {n} should take the direct kernel"
+            );
+            let x = fill(c_in * g.n_in(), 300 + n as u32);
+            let dy = fill(c_out * g.n_out(), 400 + n as u32);
+            // Both add into dW: start from the same non-zero values.
+            let start = fill(c_out * g.k_len(), 500 + n as u32);
+            let mut direct = start.clone();
+            let mut gemm = start.clone();
+            backward_weight_item(&g, &x, &dy, &mut direct);
+            crate::ops::conv3d::backward_weight_item_gemm(&g, &x, &dy, &mut gemm);
+            for (i, (d, r)) in direct.iter().zip(&gemm).enumerate() {
+                assert!(
+                    (d - r).abs() <= 1e-3 * (1.0 + r.abs()),
+                    "case {n} dW {i}: direct {d}, gemm {r}"
+                );
+            }
+        }
+    }
+
     #[test]
     fn geometries_it_does_not_take() {
         let g = |c_out, k, stride| {
@@ -403,6 +654,15 @@ mod tests {
         );
         assert!(!applies(&g(16, [3; 3], [2; 3])), "strided");
         assert!(!applies(&g(16, [1; 3], [1; 3])), "pointwise stays a GEMM");
+        assert!(
+            !weight_grad_applies(&g(8, [3; 3], [1; 3])),
+            "dW: c_out not a multiple of 16"
+        );
+        assert!(!weight_grad_applies(&g(16, [3; 3], [2; 3])), "dW: strided");
+        assert!(
+            !weight_grad_applies(&g(16, [1, 3, 3], [1; 3])),
+            "dW: not 3x3x3"
+        );
     }
 
     #[test]
