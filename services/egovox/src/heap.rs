@@ -6,9 +6,9 @@
 //! the pipeline's RSS climbed in looping replays (+40 % over four minutes) while its live heap
 //! stayed flat: volumes, feature maps and images of a few MB are allocated and freed on many
 //! threads, and every arena kept its own fragmented free space. With two arenas the same run
-//! levels off after the warm-up, at no measurable cost in speed; jemalloc and mimalloc also
-//! levelled off but ran the 3D networks 15-20 % slower here, and a fixed 1 MB mmap threshold
-//! (every big buffer straight from the kernel) 30 % slower.
+//! levels off after the warm-up, its speed within the run-to-run spread (about 5 %). jemalloc
+//! and mimalloc also levelled off but ran the 3D networks 15-25 % slower here, and a fixed 1 MB
+//! mmap threshold (every big buffer straight from the kernel) 30 % slower (docs/OPERATIONS.md).
 //!
 //! The counters cost two relaxed atomic adds per allocation and one per free.
 

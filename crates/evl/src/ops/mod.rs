@@ -1,8 +1,8 @@
 //! 3D and sampling operators that candle 0.11 lacks, as CPU f32 custom ops with backward passes.
 //!
 //! Inputs/outputs are candle tensors in PyTorch layouts (`B,C,D,H,W` volumes, `B,C,H,W` maps):
-//! [`conv3d`] / [`conv3d_relu`] (stride, padding, optional bias; vol2col + GEMM, parallel over
-//! output tiles), [`channel_affine`] (per-channel `x * a + b`, i.e. eval-mode BatchNorm),
+//! [`conv3d`] / [`conv3d_relu`] (stride, padding, optional bias; a direct AVX-512 kernel for
+//! stride 1, vol2col + GEMM otherwise, parallel over output rows or tiles), [`channel_affine`] (per-channel `x * a + b`, i.e. eval-mode BatchNorm),
 //! [`max_pool3d`] / [`avg_pool3d`], [`upsample_trilinear3d`] (`align_corners` either way, as
 //! `nn.Upsample(mode="trilinear")`) and [`bilinear_sample_2d`] (`grid_sample` bilinear, border
 //! padding, `align_corners=False`), each differentiable through candle's autograd, and the
