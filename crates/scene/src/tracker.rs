@@ -7,12 +7,15 @@
 //! 24 axis-permuting rotations when the relative rotation exceeds 45 degrees), and sizes,
 //! probabilities and class distributions with weights w:1, `w <- min(w + 1, 30)`. Other
 //! detections with prob > 0.3 start tracks. Tracks with w > 5 are confirmed; unconfirmed tracks
-//! not matched for 1 s are deleted. The scene output is the confirmed tracks after 3D NMS
-//! (IoU > 0.1 same class, > 0.15 any class). Ids are never reused.
+//! not matched for 1 s (and for at least two updates in a row) are deleted. The scene output is
+//! the confirmed tracks after 3D NMS (IoU > 0.1 same class, > 0.15 any class). Ids are never
+//! reused.
 //! Differences from the reference: time comes from the caller's stamps (the reference counts
-//! calls at 10 Hz); the snapped detection's size is permuted by the transpose of the snapping
-//! rotation (the one that keeps the box's extent along each world direction); NMS keeps the
-//! older track by default so that ids stay stable ([`NmsKeep::MoreProbable`] is the reference).
+//! calls at 10 Hz), and an unconfirmed track survives one missed update at any snippet rate (at
+//! 10 Hz, 1 s is ten updates, so the rule only matters at slower rates); the snapped detection's
+//! size is permuted by the transpose of the snapping rotation (the one that keeps the box's
+//! extent along each world direction); NMS keeps the older track by default so that ids stay
+//! stable ([`NmsKeep::MoreProbable`] is the reference).
 
 use std::path::{Path, PathBuf};
 
@@ -331,6 +334,7 @@ impl ObbTracker {
         {
             return Err(SceneError::StampWentBack { stamp_ns, last_ns });
         }
+        let prev_stamp_ns = self.last_stamp_ns;
         self.last_stamp_ns = Some(stamp_ns);
         let mut stats = UpdateStats::default();
         let mut dets = Vec::with_capacity(detections.len());
@@ -373,11 +377,18 @@ impl ObbTracker {
                 stats.born += 1;
             }
         }
+        // An unconfirmed track goes when unmatched for the timeout and, whatever the snippet
+        // rate, for at least two updates in a row (matched at neither the previous update nor
+        // this one). At the reference's 10 Hz the timeout alone decides; at one snippet a second
+        // the timeout alone would delete a track for a single missed snippet.
         let timeout = secs_to_ns(self.config.unconfirmed_timeout_s);
         let before = self.tracks.len();
         let cfg = &self.config;
-        self.tracks
-            .retain(|t| t.is_confirmed(cfg) || stamp_ns.saturating_sub(t.last_seen_ns) < timeout);
+        self.tracks.retain(|t| {
+            t.is_confirmed(cfg)
+                || stamp_ns.saturating_sub(t.last_seen_ns) < timeout
+                || prev_stamp_ns.is_some_and(|p| t.last_seen_ns >= p)
+        });
         stats.deleted = before - self.tracks.len();
         tracing::debug!(
             stamp_ns,
@@ -938,6 +949,42 @@ mod tests {
         assert_eq!((t.tracks().len(), t.scene_tracks().len()), (1, 0));
         let e = t.update(0, &[]).unwrap_err().to_string();
         assert!(e.contains("older"), "{e}");
+    }
+
+    /// At one snippet a second a single missed snippet does not end an unconfirmed track; two do.
+    #[test]
+    fn unconfirmed_tracks_survive_one_missed_update_at_slow_rates() {
+        const S: i64 = 1_000_000_000;
+        let mut t = ObbTracker::new(TrackerConfig::released()).unwrap();
+        let d = Detection {
+            obb: Obb::from_center_size_yaw(Vector3::new(1.0, 1.0, 1.0), Vector3::repeat(0.5), 0.0),
+            prob: 0.9,
+            class_id: 2,
+            class_probs: None,
+        };
+        let one = std::slice::from_ref(&d);
+        t.update(0, one).unwrap();
+        t.update(S, one).unwrap();
+        let st = t.update(2 * S, &[]).unwrap();
+        assert_eq!(
+            (st.deleted, t.tracks().len()),
+            (0, 1),
+            "one miss, 1 s unmatched"
+        );
+        for k in 3..7 {
+            t.update(k * S, one).unwrap();
+        }
+        assert_eq!(t.tracks()[0].num_observations, 6);
+        assert_eq!(
+            t.scene_tracks().len(),
+            1,
+            "confirmed after six observations"
+        );
+        // A second track, missed twice in a row: deleted at the second miss.
+        let mut t = ObbTracker::new(TrackerConfig::released()).unwrap();
+        t.update(0, one).unwrap();
+        assert_eq!(t.update(S, &[]).unwrap().deleted, 0);
+        assert_eq!(t.update(2 * S, &[]).unwrap().deleted, 1);
     }
 
     #[test]
