@@ -518,8 +518,9 @@ pub struct CpuForward {
     pub times: StageTimes,
 }
 
-/// Inputs removed at inference (the masks of the lifted volume zeroed), for ablations.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+/// Inputs removed (the masks of the lifted volume zeroed), for ablations at inference and in
+/// training.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct InputAblation {
     /// Zero the semi-dense point mask.
     pub no_points: bool,

@@ -394,6 +394,59 @@ fn resumed_training_equals_uninterrupted_training() {
     let _ = std::fs::remove_dir_all(&out_dir);
 }
 
+/// `--no-points` / `--no-free-space` reach the training forward pass (the step's losses equal
+/// those of the ablated forward, and differ from the full model's), and a checkpoint refuses to
+/// resume under another ablation.
+#[test]
+fn ablated_training_uses_the_ablated_forward_and_keeps_it_on_resume() {
+    use egovox_evl::cpu::InputAblation;
+    let cfg = tiny();
+    let scene_root = scene_dir().parent().unwrap().to_path_buf();
+    let data = TrainingData::open(&scene_root).expect("scenes");
+    let no_points = InputAblation {
+        no_points: true,
+        no_free_space: false,
+    };
+    let mut tc = train_cfg(2);
+    tc.ablation = no_points;
+    let mut ablated = Trainer::new(CpuEvl::new(&cfg, 9).unwrap(), tc.clone()).unwrap();
+    let s = sample(&ablated);
+    let expect = {
+        let fwd = ablated
+            .model
+            .forward_ablated(&s.snippet, &s.grid, no_points)
+            .unwrap();
+        compute_losses(&fwd.heads, &s.targets, &tc.loss)
+            .unwrap()
+            .terms()
+            .unwrap()
+    };
+    let full = {
+        let fwd = ablated.model.forward(&s.snippet, &s.grid).unwrap();
+        compute_losses(&fwd.heads, &s.targets, &tc.loss)
+            .unwrap()
+            .terms()
+            .unwrap()
+    };
+    let got = ablated.train_step(&s).expect("step").terms;
+    assert_eq!(got, expect);
+    assert_ne!(got.total, full.total, "the point mask changes the loss");
+
+    let out_dir = Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("evl_cpu_ablation_{}", std::process::id()));
+    std::fs::create_dir_all(&out_dir).unwrap();
+    let paths = CheckpointPaths::new(&out_dir.join("abl.safetensors"));
+    let mut first = Trainer::new(CpuEvl::new(&cfg, 9).unwrap(), tc.clone()).unwrap();
+    first.run_until(&data, &paths, 1, false).expect("one step");
+    let mut same = Trainer::new(CpuEvl::new(&cfg, 9).unwrap(), tc.clone()).unwrap();
+    same.resume(&paths).expect("same ablation resumes");
+    tc.ablation = InputAblation::default();
+    let mut other = Trainer::new(CpuEvl::new(&cfg, 9).unwrap(), tc).unwrap();
+    let e = other.resume(&paths).unwrap_err().to_string();
+    assert!(e.contains("no_points: true"), "{e}");
+    let _ = std::fs::remove_dir_all(&out_dir);
+}
+
 /// Per-stage wall times of the default `cpu` config (release: `cargo test --release -p
 /// egovox-evl --test cpu_model -- --ignored --nocapture`).
 #[test]

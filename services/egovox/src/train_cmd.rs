@@ -4,7 +4,8 @@
 //! [--steps N] [--resume] [--seed S] [--threads T]` samples snippets from every `DIR/scene_*`,
 //! shows a progress bar with the loss terms and ETA, writes a checkpoint
 //! (`NAME.ckpt.safetensors` + `NAME.ckpt.json`) and the loss curve (`NAME.loss.png`) every
-//! `--checkpoint-every` steps, and the model at `--out` when done. `--resume` continues from
+//! `--checkpoint-every` steps, and the model at `--out` when done. `--no-points` /
+//! `--no-free-space` train without that input mask (the paper's ablations). `--resume` continues from
 //! the checkpoint next to `--out` with the same seed, exactly as an uninterrupted run.
 
 use std::path::PathBuf;
@@ -59,6 +60,13 @@ pub struct TrainArgs {
     /// Train without photometric and world-motion augmentation.
     #[arg(long)]
     pub no_augment: bool,
+    /// Train without the semi-dense point mask (zeroed in every step; evaluate the model with
+    /// `egovox eval snippets --no-points`), the paper's input ablation.
+    #[arg(long)]
+    pub no_points: bool,
+    /// Train without the free-space mask (evaluate with `--no-free-space`).
+    #[arg(long)]
+    pub no_free_space: bool,
     /// Loss weights and normalisation (JSON, e.g. crates/evl/configs/loss-cpu.json); the
     /// released EVL losses when absent.
     #[arg(long)]
@@ -91,6 +99,10 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         t_frames: args.frames,
         checkpoint_every: args.checkpoint_every,
         augment: !args.no_augment,
+        ablation: egovox_evl::cpu::InputAblation {
+            no_points: args.no_points,
+            no_free_space: args.no_free_space,
+        },
         ..TrainConfig::default()
     };
     let data = TrainingData::open(&args.data)

@@ -58,6 +58,10 @@ pub struct TrainConfig {
     pub loss: LossConfig,
     /// Photometric and world-motion augmentation (the data module's defaults).
     pub augment: bool,
+    /// Inputs the model is trained without (the point or free-space mask zeroed in every
+    /// forward pass), for the paper's input ablations.
+    #[serde(default)]
+    pub ablation: crate::cpu::InputAblation,
 }
 
 impl Default for TrainConfig {
@@ -75,6 +79,7 @@ impl Default for TrainConfig {
             checkpoint_every: 100,
             loss: LossConfig::default(),
             augment: true,
+            ablation: crate::cpu::InputAblation::default(),
         }
     }
 }
@@ -179,6 +184,11 @@ struct CheckpointState {
     model: String,
     step: usize,
     seed: u64,
+    /// Masks trained without (absent in checkpoints written before the ablations: none).
+    #[serde(default)]
+    no_points: bool,
+    #[serde(default)]
+    no_free_space: bool,
     adam_step: usize,
     history: Vec<LossTerms>,
 }
@@ -277,7 +287,9 @@ impl Trainer {
 
     /// Forward, losses, backward and one AdamW update on `sample`.
     pub fn train_step(&mut self, sample: &Sample) -> Result<StepReport, TrainError> {
-        let fwd = self.model.forward(&sample.snippet, &sample.grid)?;
+        let fwd = self
+            .model
+            .forward_ablated(&sample.snippet, &sample.grid, self.cfg.ablation)?;
         let losses = compute_losses(&fwd.heads, &sample.targets, &self.cfg.loss)?;
         let terms = losses.terms()?;
         if !terms.total.is_finite() {
@@ -314,6 +326,8 @@ impl Trainer {
             model: self.model.cfg.name.clone(),
             step: self.step,
             seed: self.cfg.seed,
+            no_points: self.cfg.ablation.no_points,
+            no_free_space: self.cfg.ablation.no_free_space,
             adam_step: self.optim.step_t,
             history: self.history.clone(),
         };
@@ -343,6 +357,19 @@ impl Trainer {
                 what: format!(
                     "the checkpoint is of model `{}` seed {}, this run is `{}` seed {}",
                     state.model, state.seed, self.model.cfg.name, self.cfg.seed
+                ),
+                path: paths.state.clone(),
+            });
+        }
+        let ablation = crate::cpu::InputAblation {
+            no_points: state.no_points,
+            no_free_space: state.no_free_space,
+        };
+        if ablation != self.cfg.ablation {
+            return Err(TrainError::File {
+                what: format!(
+                    "the checkpoint was trained with {ablation:?}, this run asks for {:?}",
+                    self.cfg.ablation
                 ),
                 path: paths.state.clone(),
             });
