@@ -922,15 +922,20 @@ mod tests {
         }
     }
 
-    #[test]
-    fn unconfirmed_tracks_expire_after_one_second() {
-        let mut t = ObbTracker::new(TrackerConfig::released()).unwrap();
-        let d = Detection {
+    /// One confident 0.5 m box at (1, 1, 1).
+    fn lone_box() -> Detection {
+        Detection {
             obb: Obb::from_center_size_yaw(Vector3::new(1.0, 1.0, 1.0), Vector3::repeat(0.5), 0.0),
             prob: 0.9,
             class_id: 2,
             class_probs: None,
-        };
+        }
+    }
+
+    #[test]
+    fn unconfirmed_tracks_expire_after_one_second() {
+        let mut t = ObbTracker::new(TrackerConfig::released()).unwrap();
+        let d = lone_box();
         t.update(0, std::slice::from_ref(&d)).unwrap();
         for k in 1..10 {
             t.update(k * HZ_NS, &[]).unwrap();
@@ -956,12 +961,7 @@ mod tests {
     fn unconfirmed_tracks_survive_one_missed_update_at_slow_rates() {
         const S: i64 = 1_000_000_000;
         let mut t = ObbTracker::new(TrackerConfig::released()).unwrap();
-        let d = Detection {
-            obb: Obb::from_center_size_yaw(Vector3::new(1.0, 1.0, 1.0), Vector3::repeat(0.5), 0.0),
-            prob: 0.9,
-            class_id: 2,
-            class_probs: None,
-        };
+        let d = lone_box();
         let one = std::slice::from_ref(&d);
         t.update(0, one).unwrap();
         t.update(S, one).unwrap();

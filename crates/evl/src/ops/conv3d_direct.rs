@@ -87,7 +87,6 @@ pub(crate) fn forward_item(
 /// Weights reordered to `[co_block][ci][kd][kh][kw][CB]`, so the `CB` weights one input value
 /// is multiplied with are adjacent.
 fn block_weights(g: &ConvGeom, w: &[f32]) -> Vec<f32> {
-    let kvol = g.k[0] * g.k[1] * g.k[2];
     let k_len = g.k_len();
     let mut wt = vec![0f32; w.len()];
     for co in 0..g.c_out {
@@ -96,7 +95,6 @@ fn block_weights(g: &ConvGeom, w: &[f32]) -> Vec<f32> {
             wt[(blk * k_len + ck) * CB + i] = w[co * k_len + ck];
         }
     }
-    debug_assert_eq!(kvol * g.c_in, k_len);
     wt
 }
 
