@@ -2,12 +2,14 @@
 //!
 //! Shapes (batch 1, 3x3x3, padding 1, stride 1): 32->32 and 64->64 channels at 32^3 and 64^3,
 //! the same as `crates/evl/scripts/conv3d_torch_bench.py` for PyTorch. Run in release, e.g.
-//! `cargo bench -p egovox-evl --bench conv3d`. Backward = dX, dW and dBias.
+//! `cargo bench -p egovox-evl --bench conv3d`. Backward = dX, dW and dBias; the `dX` and `dW`
+//! columns time the two gradients alone (on plain slices, without the tensor wrapping).
 
 use std::time::Instant;
 
 use candle_core::{Device, Result, Tensor};
 
+use super::conv3d::{ConvGeom, backward_input_item, backward_weight_item};
 use super::{Conv3dConfig, conv3d, conv3d_backward};
 
 /// `(c_in, c_out, side)` rows of the table.
@@ -22,6 +24,10 @@ pub struct BenchRow {
     pub side: usize,
     pub forward_ms: f64,
     pub backward_ms: f64,
+    /// The input gradient alone.
+    pub dx_ms: f64,
+    /// The weight gradient alone.
+    pub dw_ms: f64,
 }
 
 impl BenchRow {
@@ -62,12 +68,30 @@ pub fn run_conv3d_bench(reps: usize) -> Result<Vec<BenchRow>> {
         let dy = Tensor::randn(0f32, 1.0, (1, c_out, side, side, side), &dev)?;
         let forward_ms = best_ms(reps, || conv3d(&x, &w, Some(&b), cfg).map(|_| ()))?;
         let backward_ms = best_ms(reps, || conv3d_backward(&x, &w, &dy, cfg).map(|_| ()))?;
+        let g = ConvGeom::new(c_in, [side; 3], c_out, [3; 3], cfg)?;
+        let (xs, ws, dys) = (
+            x.flatten_all()?.to_vec1::<f32>()?,
+            w.flatten_all()?.to_vec1::<f32>()?,
+            dy.flatten_all()?.to_vec1::<f32>()?,
+        );
+        let mut dx = vec![0f32; xs.len()];
+        let dx_ms = best_ms(reps, || {
+            backward_input_item(&g, &dys, &ws, &mut dx);
+            Ok(())
+        })?;
+        let mut dw = vec![0f32; ws.len()];
+        let dw_ms = best_ms(reps, || {
+            backward_weight_item(&g, &xs, &dys, &mut dw);
+            Ok(())
+        })?;
         rows.push(BenchRow {
             c_in,
             c_out,
             side,
             forward_ms,
             backward_ms,
+            dx_ms,
+            dw_ms,
         });
     }
     Ok(rows)
@@ -76,18 +100,20 @@ pub fn run_conv3d_bench(reps: usize) -> Result<Vec<BenchRow>> {
 /// Formats rows as the table printed by [`print_conv3d_bench`].
 pub fn format_table(rows: &[BenchRow]) -> String {
     let mut s = format!(
-        "{:<22} {:>9} {:>12} {:>9} {:>12}\n",
-        "shape", "fwd ms", "fwd GFLOP/s", "bwd ms", "bwd GFLOP/s"
+        "{:<22} {:>9} {:>12} {:>9} {:>12} {:>8} {:>8}\n",
+        "shape", "fwd ms", "fwd GFLOP/s", "bwd ms", "bwd GFLOP/s", "dX ms", "dW ms"
     );
     for r in rows {
         let name = format!("{}->{} @ {}^3", r.c_in, r.c_out, r.side);
         s += &format!(
-            "{:<22} {:>9.1} {:>12.1} {:>9.1} {:>12.1}\n",
+            "{:<22} {:>9.1} {:>12.1} {:>9.1} {:>12.1} {:>8.1} {:>8.1}\n",
             name,
             r.forward_ms,
             r.forward_gflops(),
             r.backward_ms,
-            r.backward_gflops()
+            r.backward_gflops(),
+            r.dx_ms,
+            r.dw_ms
         );
     }
     s

@@ -778,18 +778,32 @@ fn channel_sums(t: &Tensor) -> Result<Tensor> {
     let sums: Vec<f32> = (0..c)
         .into_par_iter()
         .map(|ch| {
-            let mut acc = 0f64;
-            for bi in 0..b {
-                // f64 accumulation: a channel sums up to millions of values.
-                acc += v[(bi * c + ch) * n..][..n]
-                    .iter()
-                    .map(|&x| x as f64)
-                    .sum::<f64>();
-            }
-            acc as f32
+            (0..b)
+                .map(|bi| block_sum(&v[(bi * c + ch) * n..][..n]))
+                .sum::<f64>() as f32
         })
         .collect();
     Tensor::from_vec(sums, c, t.device())
+}
+
+/// Sum of `v`: blocks of 1024 values are summed in 16 independent f32 lanes (which the compiler
+/// vectorizes; one running sum would be one long dependency chain), the block sums in f64 (a
+/// channel can hold millions of values).
+fn block_sum(v: &[f32]) -> f64 {
+    const LANES: usize = 16;
+    v.chunks(1024)
+        .map(|block| {
+            let mut lanes = [0f32; LANES];
+            let mut it = block.chunks_exact(LANES);
+            for c in &mut it {
+                for (l, x) in lanes.iter_mut().zip(c) {
+                    *l += *x;
+                }
+            }
+            let tail: f32 = it.remainder().iter().sum();
+            lanes.iter().map(|&l| l as f64).sum::<f64>() + tail as f64
+        })
+        .sum()
 }
 
 /// The gradients `(dX, dW, dBias)` of [`conv3d`] for an output gradient `dy`, without building an

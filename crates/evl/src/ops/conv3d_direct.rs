@@ -329,14 +329,16 @@ pub(crate) fn weight_grad_applies(g: &ConvGeom) -> bool {
 /// Number of fixed output-plane partitions of the weight gradient (the sum over them runs in a
 /// fixed order, so the result does not depend on the thread count).
 const DW_PARTS: usize = 8;
-/// Output rows per band of the weight gradient.
-const DW_ROWS: usize = 4;
+/// Output positions per band of the weight gradient: a band's `dY` for 32 output channels
+/// (32 KB) stays in L1 while every input channel and kernel plane passes over it.
+const DW_BAND_POSITIONS: usize = 256;
 
 /// Weight gradient of one batch item, added into `dw` (`c_out x c_in*27`): for every input
 /// channel and kernel plane `a`, the nine `(b, c)` taps times 16 or 32 output channels are
-/// accumulated in registers over a partition's output positions (`dY` transposed to
-/// position-major so a position's output channels are one or two vector loads; the input
-/// zero-padded once so no tap needs a bounds check). The caller checks
+/// accumulated in registers over a band of output rows. Each band's `dY` is transposed to
+/// position-major once (so a position's output channels are one or two vector loads) and each
+/// input row the band needs is copied, zero-padded, into a small scratch row (so no tap needs a
+/// bounds check); nothing of the size of the volumes is allocated. The caller checks
 /// [`weight_grad_applies`] first.
 pub(crate) fn backward_weight_item(g: &ConvGeom, x: &[f32], dy: &[f32], dw: &mut [f32]) {
     assert!(
@@ -346,38 +348,8 @@ pub(crate) fn backward_weight_item(g: &ConvGeom, x: &[f32], dy: &[f32], dw: &mut
     assert_eq!(x.len(), g.c_in * g.n_in(), "direct conv3d: input size");
     assert_eq!(dy.len(), g.c_out * g.n_out(), "direct conv3d: dY size");
     assert_eq!(dw.len(), g.c_out * g.k_len(), "direct conv3d: dW size");
-    let (c_in, c_out, n_out) = (g.c_in, g.c_out, g.n_out());
-    let [od, oh, ow] = g.out_dims;
-    // dY transposed: dyt[pos * c_out + co], in blocks of 64 positions (contiguous reads of
-    // each channel, writes within an L1-sized block).
-    const TB: usize = 64;
-    let mut dyt = vec![0f32; dy.len()];
-    dyt.par_chunks_mut(TB * c_out)
-        .enumerate()
-        .for_each(|(blk, dst)| {
-            let p0 = blk * TB;
-            let np = dst.len() / c_out;
-            for co in 0..c_out {
-                for (j, v) in dy[co * n_out + p0..][..np].iter().enumerate() {
-                    dst[j * c_out + co] = *v;
-                }
-            }
-        });
-    // The input with its zero padding: dims od+2, oh+2, ow+2 (stride 1, kernel 3).
-    let pdims = [od + 2, oh + 2, ow + 2];
-    let pn = pdims[0] * pdims[1] * pdims[2];
-    let [id, ih, iw] = g.in_dims;
-    let [pd, ph, pw] = g.pad;
-    let mut xp = vec![0f32; c_in * pn];
-    xp.par_chunks_mut(pn).enumerate().for_each(|(ci, dst)| {
-        for di in 0..id {
-            for hi in 0..ih {
-                let src = &x[ci * id * ih * iw + (di * ih + hi) * iw..][..iw];
-                let row = ((di + pd) * pdims[1] + hi + ph) * pdims[2] + pw;
-                dst[row..row + iw].copy_from_slice(src);
-            }
-        }
-    });
+    let (c_in, c_out) = (g.c_in, g.c_out);
+    let od = g.out_dims[0];
     let parts = DW_PARTS.min(od);
     let per = od.div_ceil(parts);
     // partial[ci][tap][co]
@@ -387,9 +359,7 @@ pub(crate) fn backward_weight_item(g: &ConvGeom, x: &[f32], dy: &[f32], dw: &mut
             let mut acc = vec![0f32; c_in * 27 * c_out];
             let (d0, d1) = (p * per, ((p + 1) * per).min(od));
             if d0 < d1 {
-                // SAFETY: `weight_grad_applies` includes AVX-512F; the buffers have the sizes
-                // computed above.
-                unsafe { weight_grad_part(g, &xp, pdims, &dyt, d0, d1, &mut acc) };
+                weight_grad_planes(g, x, dy, d0, d1, &mut acc);
             }
             acc
         })
@@ -407,121 +377,137 @@ pub(crate) fn backward_weight_item(g: &ConvGeom, x: &[f32], dy: &[f32], dw: &mut
     }
 }
 
-#[cfg(not(target_arch = "x86_64"))]
-unsafe fn weight_grad_part(
-    _g: &ConvGeom,
-    _xp: &[f32],
-    _pdims: [usize; 3],
-    _dyt: &[f32],
-    _d0: usize,
-    _d1: usize,
-    _acc: &mut [f32],
-) {
-    unreachable!("the direct conv3d kernel needs x86_64 (weight_grad_applies() is false elsewhere)")
-}
-
-/// Output planes `d0..d1` of the weight gradient into `acc` (`[ci][27][c_out]`, added to).
-///
-/// # Safety
-/// AVX-512F must be available; `xp` is the padded input (`c_in x pdims`), `dyt` the transposed
-/// `dY` (`n_out x c_out`), `acc` has `c_in * 27 * c_out` values.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn weight_grad_part(
-    g: &ConvGeom,
-    xp: &[f32],
-    pdims: [usize; 3],
-    dyt: &[f32],
-    d0: usize,
-    d1: usize,
-    acc: &mut [f32],
-) {
-    let c_out = g.c_out;
-    let mut cob = 0;
-    while cob < c_out {
-        // SAFETY (both): forwarded from this function's contract.
-        if c_out - cob >= 2 * LANES {
-            unsafe { weight_grad_block::<2>(g, xp, pdims, dyt, d0, d1, cob, acc) };
-            cob += 2 * LANES;
-        } else {
-            unsafe { weight_grad_block::<1>(g, xp, pdims, dyt, d0, d1, cob, acc) };
-            cob += LANES;
-        }
-    }
-}
-
-/// Output channels `cob..cob + 16 * CV` of [`weight_grad_part`].
-///
-/// # Safety
-/// As [`weight_grad_part`]; `cob + 16 * CV <= c_out`.
-#[cfg(target_arch = "x86_64")]
-#[allow(clippy::too_many_arguments)]
-#[target_feature(enable = "avx512f")]
-unsafe fn weight_grad_block<const CV: usize>(
-    g: &ConvGeom,
-    xp: &[f32],
-    pdims: [usize; 3],
-    dyt: &[f32],
-    d0: usize,
-    d1: usize,
-    cob: usize,
-    acc: &mut [f32],
-) {
-    use std::arch::x86_64::*;
-    let c_out = g.c_out;
+/// Output planes `d0..d1` of the weight gradient, added into `acc` (`[ci][27][c_out]`).
+fn weight_grad_planes(g: &ConvGeom, x: &[f32], dy: &[f32], d0: usize, d1: usize, acc: &mut [f32]) {
+    let (c_in, c_out, n_out) = (g.c_in, g.c_out, g.n_out());
     let [_, oh, ow] = g.out_dims;
-    let [_, ph, pw] = pdims;
-    let pn = pdims[0] * ph * pw;
-    let yp = dyt.as_ptr();
-    // A band of DW_ROWS output rows at a time: its dY (at most 4 x 64 positions x 32 channels,
-    // 32 KB) stays in L1 while every input channel and kernel plane passes over it.
+    let [id, ih, iw] = g.in_dims;
+    let [pd, ph, pw] = g.pad;
+    let band_rows = (DW_BAND_POSITIONS / ow).clamp(1, oh);
+    // Scratch: the band's dY for one block of output channels (position-major) and the input
+    // rows of one (channel, plane) with their W padding: row r is input row h0 + r - ph.
+    let xrow = ow + 2;
+    let mut ybuf = vec![0f32; band_rows * ow * 2 * LANES];
+    let mut xbuf = vec![0f32; (band_rows + 2) * xrow];
+    // Columns of a scratch row that hold input values (the rest stay zero).
+    let (j0, j1) = (pw.min(xrow), (iw + pw).min(xrow));
     for d in d0..d1 {
         let mut h0 = 0;
         while h0 < oh {
-            let h1 = (h0 + DW_ROWS).min(oh);
-            for ci in 0..g.c_in {
-                for a in 0..3 {
-                    let mut s = [[_mm512_setzero_ps(); CV]; 9];
-                    for h in h0..h1 {
-                        // Padded rows (d + a, h + b) hold the inputs of taps (a, b, *).
-                        let row = |b: usize| ci * pn + ((d + a) * ph + h + b) * pw;
-                        let xr = [row(0), row(1), row(2)].map(|r| xp[r..r + pw].as_ptr());
-                        let pos0 = (d * oh + h) * ow;
-                        for w in 0..ow {
-                            let mut y = [_mm512_setzero_ps(); CV];
-                            for (v, yv) in y.iter_mut().enumerate() {
-                                // SAFETY: position pos0 + w < n_out, channels cob + 16v.. < c_out.
-                                *yv = unsafe {
-                                    _mm512_loadu_ps(yp.add((pos0 + w) * c_out + cob + v * LANES))
-                                };
-                            }
-                            for (b, xrb) in xr.iter().enumerate() {
-                                for c in 0..3 {
-                                    // SAFETY: w + c < ow + 2 = padded row length.
-                                    let xv = _mm512_set1_ps(unsafe { *xrb.add(w + c) });
-                                    for v in 0..CV {
-                                        s[b * 3 + c][v] =
-                                            _mm512_fmadd_ps(xv, y[v], s[b * 3 + c][v]);
-                                    }
+            let h1 = (h0 + band_rows).min(oh);
+            let (p0, np) = ((d * oh + h0) * ow, (h1 - h0) * ow);
+            let mut cob = 0;
+            while cob < c_out {
+                let cv = if c_out - cob >= 2 * LANES { 2 } else { 1 };
+                let nc = cv * LANES;
+                for c in 0..nc {
+                    let src = &dy[(cob + c) * n_out + p0..][..np];
+                    for (j, v) in src.iter().enumerate() {
+                        ybuf[j * nc + c] = *v;
+                    }
+                }
+                for ci in 0..c_in {
+                    for a in 0..3 {
+                        // Input plane of kernel plane a (padded index d + a).
+                        let plane = (d + a).checked_sub(pd).filter(|&di| di < id);
+                        for r in 0..h1 - h0 + 2 {
+                            let dst = &mut xbuf[r * xrow..][..xrow];
+                            let row = (h0 + r).checked_sub(ph).filter(|&hi| hi < ih);
+                            match (plane, row) {
+                                (Some(di), Some(hi)) if j0 < j1 => {
+                                    let src = &x[((ci * id + di) * ih + hi) * iw..][..iw];
+                                    dst[..j0].fill(0.0);
+                                    dst[j0..j1].copy_from_slice(&src[..j1 - j0]);
+                                    dst[j1..].fill(0.0);
                                 }
+                                _ => dst.fill(0.0),
                             }
                         }
-                    }
-                    for (t, sv) in s.iter().enumerate() {
-                        let tap = a * 9 + t;
-                        for (v, vec) in sv.iter().enumerate() {
-                            let dst =
-                                &mut acc[(ci * 27 + tap) * c_out + cob + v * LANES..][..LANES];
-                            // SAFETY: 16 values of `dst` (bounds-checked slice above).
-                            unsafe {
-                                let cur = _mm512_loadu_ps(dst.as_ptr());
-                                _mm512_storeu_ps(dst.as_mut_ptr(), _mm512_add_ps(cur, *vec));
+                        let out = &mut acc[(ci * 27 + a * 9) * c_out..][..9 * c_out];
+                        // SAFETY: `weight_grad_applies` includes AVX-512F; `ybuf` holds
+                        // `np * nc` values, `xbuf` `(h1 - h0 + 2) * (ow + 2)`, and `out` nine
+                        // taps of `c_out` with `cob + nc <= c_out`.
+                        unsafe {
+                            if cv == 2 {
+                                weight_grad_band::<2>(&ybuf, &xbuf, h1 - h0, ow, c_out, cob, out);
+                            } else {
+                                weight_grad_band::<1>(&ybuf, &xbuf, h1 - h0, ow, c_out, cob, out);
                             }
                         }
                     }
                 }
+                cob += nc;
             }
             h0 = h1;
+        }
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn weight_grad_band<const CV: usize>(
+    _ybuf: &[f32],
+    _xbuf: &[f32],
+    _rows: usize,
+    _ow: usize,
+    _c_out: usize,
+    _cob: usize,
+    _out: &mut [f32],
+) {
+    unreachable!("the direct conv3d kernel needs x86_64 (weight_grad_applies() is false elsewhere)")
+}
+
+/// One band and one (input channel, kernel plane): the nine taps `(b, c)` for output channels
+/// `cob..cob + 16 * CV`, added into `out` (`[9][c_out]`).
+///
+/// # Safety
+/// AVX-512F must be available; `ybuf` holds `rows * ow` positions of `16 * CV` channels,
+/// `xbuf` `rows + 2` padded rows of `ow + 2`, `out` `9 * c_out` values, `cob + 16 * CV <= c_out`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn weight_grad_band<const CV: usize>(
+    ybuf: &[f32],
+    xbuf: &[f32],
+    rows: usize,
+    ow: usize,
+    c_out: usize,
+    cob: usize,
+    out: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let nc = CV * LANES;
+    debug_assert!(ybuf.len() >= rows * ow * nc && xbuf.len() >= (rows + 2) * (ow + 2));
+    debug_assert!(out.len() >= 9 * c_out && cob + nc <= c_out);
+    let xrow = ow + 2;
+    let mut s = [[_mm512_setzero_ps(); CV]; 9];
+    for r in 0..rows {
+        // Scratch rows r + b hold the inputs of taps (b, *) for output row r.
+        let xr = [0, 1, 2].map(|b| xbuf[(r + b) * xrow..][..xrow].as_ptr());
+        let yr = ybuf[r * ow * nc..][..ow * nc].as_ptr();
+        for w in 0..ow {
+            let mut y = [_mm512_setzero_ps(); CV];
+            for (v, yv) in y.iter_mut().enumerate() {
+                // SAFETY: position w < ow of this row, channel v * 16 + 16 <= nc.
+                *yv = unsafe { _mm512_loadu_ps(yr.add(w * nc + v * LANES)) };
+            }
+            for (b, xrb) in xr.iter().enumerate() {
+                for c in 0..3 {
+                    // SAFETY: w + c < ow + 2 = scratch row length.
+                    let xv = _mm512_set1_ps(unsafe { *xrb.add(w + c) });
+                    for v in 0..CV {
+                        s[b * 3 + c][v] = _mm512_fmadd_ps(xv, y[v], s[b * 3 + c][v]);
+                    }
+                }
+            }
+        }
+    }
+    for (t, sv) in s.iter().enumerate() {
+        for (v, vec) in sv.iter().enumerate() {
+            let dst = &mut out[t * c_out + cob + v * LANES..][..LANES];
+            // SAFETY: 16 values of `dst` (bounds-checked slice above).
+            unsafe {
+                let cur = _mm512_loadu_ps(dst.as_ptr());
+                _mm512_storeu_ps(dst.as_mut_ptr(), _mm512_add_ps(cur, *vec));
+            }
         }
     }
 }
@@ -603,6 +589,9 @@ mod tests {
             (8, 32, [6, 5, 33], [1, 1, 1]),
             (5, 48, [4, 4, 9], [0, 0, 0]),
             (4, 64, [9, 3, 4], [1, 0, 1]),
+            // bands of 3 rows over 8 (the last one shorter), one row per band, W beyond a band
+            (3, 32, [3, 8, 70], [1, 1, 1]),
+            (2, 16, [2, 3, 260], [1, 0, 1]),
         ];
         for (n, &(c_in, c_out, dims, pad)) in cases.iter().enumerate() {
             let cfg = Conv3dConfig {
