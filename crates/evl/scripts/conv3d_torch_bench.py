@@ -4,7 +4,8 @@ batch 1, float32), so the two tables can be compared row by row.
 
 Usage: python3 crates/evl/scripts/conv3d_torch_bench.py [--threads N] [--reps R]
 Forward = conv3d(x, w, b); backward = grad of sum(y * g) w.r.t. x, w and b (one call), like the Rust
-bench. GFLOP/s counts 2 * C_out * C_in * 27 * D*H*W per forward pass and twice that per backward pass.
+bench. `fwd+bwd` is that call as measured (forward under autograd plus backward), the backward
+column that minus the no-grad forward. GFLOP/s counts 2 * C_out * C_in * 27 * D*H*W per forward pass and twice that per backward pass.
 """
 import argparse
 import time
@@ -32,7 +33,7 @@ def main():
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, mkldnn {torch.backends.mkldnn.is_available()}")
-    print(f"{'shape':<22} {'fwd ms':>9} {'fwd GFLOP/s':>12} {'bwd ms':>9} {'bwd GFLOP/s':>12}")
+    print(f"{'shape':<22} {'fwd ms':>9} {'fwd GFLOP/s':>12} {'bwd ms':>9} {'bwd GFLOP/s':>12} {'fwd+bwd ms':>12}")
     g = torch.Generator().manual_seed(0)
     for c_in, c_out, n in SHAPES:
         x = torch.randn(1, c_in, n, n, n, generator=g)
@@ -51,11 +52,12 @@ def main():
             torch.autograd.grad(y, (xg, wg, bg), gy)
 
         # the backward timing includes one forward, so subtract the forward time measured above
-        t_bwd = max(best_of(bwd, args.reps) - t_fwd, 1e-9)
+        t_step = best_of(bwd, args.reps)
+        t_bwd = max(t_step - t_fwd, 1e-9)
         name = f"{c_in}->{c_out} @ {n}^3"
         print(
             f"{name:<22} {t_fwd * 1e3:>9.1f} {flops / t_fwd / 1e9:>12.1f} "
-            f"{t_bwd * 1e3:>9.1f} {2 * flops / t_bwd / 1e9:>12.1f}"
+            f"{t_bwd * 1e3:>9.1f} {2 * flops / t_bwd / 1e9:>12.1f} {t_step * 1e3:>12.1f}"
         )
 
 

@@ -3,7 +3,10 @@
 //! Shapes (batch 1, 3x3x3, padding 1, stride 1): 32->32 and 64->64 channels at 32^3 and 64^3,
 //! the same as `crates/evl/scripts/conv3d_torch_bench.py` for PyTorch. Run in release, e.g.
 //! `cargo bench -p egovox-evl --bench conv3d`. Backward = dX, dW and dBias; the `dX` and `dW`
-//! columns time the two gradients alone (on plain slices, without the tensor wrapping).
+//! columns time the two gradients alone (on plain slices, without the tensor wrapping), `fwd+bwd`
+//! one forward and one backward run back to back (what a training step pays per convolution; the
+//! PyTorch script measures its backward as that minus its forward, so this is the column to
+//! compare without that subtraction's noise).
 
 use std::time::Instant;
 
@@ -24,6 +27,8 @@ pub struct BenchRow {
     pub side: usize,
     pub forward_ms: f64,
     pub backward_ms: f64,
+    /// One forward and one backward back to back.
+    pub step_ms: f64,
     /// The input gradient alone.
     pub dx_ms: f64,
     /// The weight gradient alone.
@@ -68,6 +73,10 @@ pub fn run_conv3d_bench(reps: usize) -> Result<Vec<BenchRow>> {
         let dy = Tensor::randn(0f32, 1.0, (1, c_out, side, side, side), &dev)?;
         let forward_ms = best_ms(reps, || conv3d(&x, &w, Some(&b), cfg).map(|_| ()))?;
         let backward_ms = best_ms(reps, || conv3d_backward(&x, &w, &dy, cfg).map(|_| ()))?;
+        let step_ms = best_ms(reps, || {
+            conv3d(&x, &w, Some(&b), cfg)?;
+            conv3d_backward(&x, &w, &dy, cfg).map(|_| ())
+        })?;
         let g = ConvGeom::new(c_in, [side; 3], c_out, [3; 3], cfg)?;
         let (xs, ws, dys) = (
             x.flatten_all()?.to_vec1::<f32>()?,
@@ -90,6 +99,7 @@ pub fn run_conv3d_bench(reps: usize) -> Result<Vec<BenchRow>> {
             side,
             forward_ms,
             backward_ms,
+            step_ms,
             dx_ms,
             dw_ms,
         });
@@ -100,18 +110,19 @@ pub fn run_conv3d_bench(reps: usize) -> Result<Vec<BenchRow>> {
 /// Formats rows as the table printed by [`print_conv3d_bench`].
 pub fn format_table(rows: &[BenchRow]) -> String {
     let mut s = format!(
-        "{:<22} {:>9} {:>12} {:>9} {:>12} {:>8} {:>8}\n",
-        "shape", "fwd ms", "fwd GFLOP/s", "bwd ms", "bwd GFLOP/s", "dX ms", "dW ms"
+        "{:<22} {:>9} {:>12} {:>9} {:>12} {:>12} {:>8} {:>8}\n",
+        "shape", "fwd ms", "fwd GFLOP/s", "bwd ms", "bwd GFLOP/s", "fwd+bwd ms", "dX ms", "dW ms"
     );
     for r in rows {
         let name = format!("{}->{} @ {}^3", r.c_in, r.c_out, r.side);
         s += &format!(
-            "{:<22} {:>9.1} {:>12.1} {:>9.1} {:>12.1} {:>8.1} {:>8.1}\n",
+            "{:<22} {:>9.1} {:>12.1} {:>9.1} {:>12.1} {:>12.1} {:>8.1} {:>8.1}\n",
             name,
             r.forward_ms,
             r.forward_gflops(),
             r.backward_ms,
             r.backward_gflops(),
+            r.step_ms,
             r.dx_ms,
             r.dw_ms
         );

@@ -483,7 +483,38 @@ unsafe fn weight_grad_band<const CV: usize>(
         // Scratch rows r + b hold the inputs of taps (b, *) for output row r.
         let xr = [0, 1, 2].map(|b| xbuf[(r + b) * xrow..][..xrow].as_ptr());
         let yr = ybuf[r * ow * nc..][..ow * nc].as_ptr();
-        for w in 0..ow {
+        // Two positions per step: their taps share two of the three inputs of each row, so a
+        // step broadcasts 12 inputs for 36 multiply-adds instead of 18.
+        let mut w = 0;
+        while w + 2 <= ow {
+            let mut y = [[_mm512_setzero_ps(); CV]; 2];
+            for (p, yp) in y.iter_mut().enumerate() {
+                for (v, yv) in yp.iter_mut().enumerate() {
+                    // SAFETY: position w + p < ow of this row, channel v * 16 + 16 <= nc.
+                    *yv = unsafe { _mm512_loadu_ps(yr.add((w + p) * nc + v * LANES)) };
+                }
+            }
+            for (b, xrb) in xr.iter().enumerate() {
+                for j in 0..4 {
+                    // SAFETY: w + j <= w + 3 < ow + 2 = scratch row length.
+                    let xv = _mm512_set1_ps(unsafe { *xrb.add(w + j) });
+                    // Input w + j is tap c = j of position w and tap j - 1 of position w + 1.
+                    if j < 3 {
+                        for v in 0..CV {
+                            s[b * 3 + j][v] = _mm512_fmadd_ps(xv, y[0][v], s[b * 3 + j][v]);
+                        }
+                    }
+                    if j > 0 {
+                        for v in 0..CV {
+                            let t = b * 3 + j - 1;
+                            s[t][v] = _mm512_fmadd_ps(xv, y[1][v], s[t][v]);
+                        }
+                    }
+                }
+            }
+            w += 2;
+        }
+        if w < ow {
             let mut y = [_mm512_setzero_ps(); CV];
             for (v, yv) in y.iter_mut().enumerate() {
                 // SAFETY: position w < ow of this row, channel v * 16 + 16 <= nc.
