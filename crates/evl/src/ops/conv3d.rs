@@ -579,7 +579,7 @@ fn forward_cpu(
         None => None,
     };
     let (n_in, n_out) = (g.c_in * g.n_in(), g.c_out * g.n_out());
-    let mut out = vec![0f32; batch * n_out];
+    let mut out = super::output_buffer(batch * n_out);
     for bi in 0..batch {
         forward_item(
             &g,
@@ -712,7 +712,7 @@ impl CustomOp2 for Conv3dBackwardInput {
         let dy = f32_slice("conv3d", s1, l1)?;
         let w = f32_slice("conv3d", s2, l2)?;
         let (n_in, n_out) = (g.c_in * g.n_in(), g.c_out * g.n_out());
-        let mut dx = vec![0f32; batch * n_in];
+        let mut dx = super::output_buffer(batch * n_in);
         for bi in 0..batch {
             backward_input_item(
                 &g,

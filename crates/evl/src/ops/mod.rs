@@ -126,6 +126,32 @@ impl SyncPtr {
     }
 }
 
+/// Outputs at least this large ask for transparent huge pages: glibc maps every allocation of
+/// 32 MB or more on its own and unmaps it on free, so the advice never touches the heap that
+/// smaller buffers share (the live model's volumes, 8 MB at most, are left as they are).
+const HUGE_OUTPUT_BYTES: usize = 32 << 20;
+
+/// A zeroed `f32` buffer for an op's output. Buffers of volume size come fresh from the kernel,
+/// and first touching them costs one page fault per 4 KB page: about 22 ms for 64 MB here, a
+/// tenth of a 64-channel 64^3 convolution. Those get `MADV_HUGEPAGE`, so the kernel maps them in
+/// 2 MB pages where it has them (7 ms for the same 64 MB); where transparent huge pages are off,
+/// or on other systems, nothing changes.
+pub(crate) fn output_buffer(n: usize) -> Vec<f32> {
+    let v = vec![0f32; n];
+    #[cfg(target_os = "linux")]
+    if n * 4 >= HUGE_OUTPUT_BYTES {
+        const HUGE: usize = 2 << 20;
+        let start = v.as_ptr() as usize;
+        let (lo, hi) = (start.next_multiple_of(HUGE), (start + n * 4) / HUGE * HUGE);
+        if hi > lo {
+            // SAFETY: [lo, hi) lies inside the allocation of `v`; MADV_HUGEPAGE only changes
+            // how the kernel backs those pages, not their contents (still zero).
+            unsafe { libc::madvise(lo as *mut libc::c_void, hi - lo, libc::MADV_HUGEPAGE) };
+        }
+    }
+    v
+}
+
 #[cfg(test)]
 pub(crate) mod testutil {
     //! Central finite differences in f64 over a scalar loss `sum(out * g)`.
