@@ -107,8 +107,9 @@ pub struct EvlHeads {
     bbox_head: VolumeCnnHead,
     clas_head: VolumeCnnHead,
     act: HeadActivation,
-    /// the four heads packed for [`FusedHeads`] (a copy of the weights above)
-    fused: std::sync::Arc<FusedHeads>,
+    /// the four heads packed for [`FusedHeads`] (a copy of the weights above), for weights on
+    /// the CPU (the fused kernel is CPU code)
+    fused: Option<std::sync::Arc<FusedHeads>>,
 }
 
 impl EvlHeads {
@@ -124,22 +125,26 @@ impl EvlHeads {
         let cent_head = VolumeCnnHead::load(vb.pp("cent_head"), c_in, hidden, 1)?;
         let bbox_head = VolumeCnnHead::load(vb.pp("bbox_head"), c_in, hidden, 7)?;
         let clas_head = VolumeCnnHead::load(vb.pp("clas_head"), c_in, hidden, num_classes)?;
-        let fused = FusedHeads::new(
-            &[
-                occ_head.tensors(),
-                cent_head.tensors(),
-                bbox_head.tensors(),
-                clas_head.tensors(),
-            ],
-            occ_head.conv1.config(),
-        )?;
+        let fused = if vb.device().is_cpu() {
+            Some(std::sync::Arc::new(FusedHeads::new(
+                &[
+                    occ_head.tensors(),
+                    cent_head.tensors(),
+                    bbox_head.tensors(),
+                    clas_head.tensors(),
+                ],
+                occ_head.conv1.config(),
+            )?))
+        } else {
+            None
+        };
         Ok(EvlHeads {
             occ_head,
             cent_head,
             bbox_head,
             clas_head,
             act,
-            fused: std::sync::Arc::new(fused),
+            fused,
         })
     }
 
@@ -154,9 +159,14 @@ impl EvlHeads {
     }
 
     /// Runs the four heads on the neck output with the fused kernel (no autograd graph; the
-    /// outputs equal [`Self::forward_differentiable`] up to float rounding).
+    /// outputs equal [`Self::forward_differentiable`] up to float rounding). Off the CPU the
+    /// heads run layer by layer, still without a graph.
     pub fn forward(&self, feat: &Tensor) -> Result<HeadsOutput, Net3dError> {
-        let logits = self.fused.forward(&feat.detach())?;
+        let fused = match &self.fused {
+            Some(f) if !crate::ops::off_cpu(feat) => f,
+            _ => return self.forward_differentiable(&feat.detach()),
+        };
+        let logits = fused.forward(&feat.detach())?;
         let [occ, cent, bbox, clas]: [Tensor; 4] = logits
             .try_into()
             .map_err(|_| Net3dError::Config("fused heads returned a wrong count".to_string()))?;

@@ -65,9 +65,6 @@ impl CustomOp3 for ChannelAffine {
 
 /// `x * alpha + beta` with `alpha`, `beta` of shape `C` broadcast over `B,C,...`.
 pub fn channel_affine(x: &Tensor, alpha: &Tensor, beta: &Tensor) -> Result<Tensor> {
-    let x = prepare("channel_affine", x)?;
-    let alpha = prepare("channel_affine", alpha)?;
-    let beta = prepare("channel_affine", beta)?;
     let dims = x.dims();
     if dims.len() < 2 || alpha.dims() != [dims[1]] || beta.dims() != [dims[1]] {
         return Err(OpsError::shape(
@@ -81,6 +78,12 @@ pub fn channel_affine(x: &Tensor, alpha: &Tensor, beta: &Tensor) -> Result<Tenso
         )
         .into());
     }
+    if super::generic::off_cpu(x) {
+        return super::generic::channel_affine(x, alpha, beta);
+    }
+    let x = prepare("channel_affine", x)?;
+    let alpha = prepare("channel_affine", alpha)?;
+    let beta = prepare("channel_affine", beta)?;
     x.apply_op3(&alpha, &beta, ChannelAffine)
 }
 

@@ -853,6 +853,15 @@ fn conv3d_impl(
     relu: bool,
 ) -> Result<Tensor> {
     let unbatched = x.rank() == 4;
+    if super::generic::off_cpu(x) {
+        let x = if unbatched {
+            x.unsqueeze(0)?
+        } else {
+            x.clone()
+        };
+        let y = super::generic::conv3d(&x, w, bias, cfg, relu)?;
+        return if unbatched { y.squeeze(0) } else { Ok(y) };
+    }
     let x = prepare("conv3d", x)?;
     let x = if unbatched { x.unsqueeze(0)? } else { x };
     let w = prepare("conv3d", w)?;

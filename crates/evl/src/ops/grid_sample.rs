@@ -241,6 +241,10 @@ impl CustomOp3 for BilinearSampleBackwardCoords {
 ///
 /// Border padding and `align_corners=False` pixel centres, as described in the module docs.
 pub fn bilinear_sample_2d(feat: &Tensor, coords: &Tensor) -> Result<Tensor> {
+    if super::generic::off_cpu(feat) {
+        dims(feat.dims(), coords.dims())?;
+        return super::generic::bilinear_sample_2d(&feat.contiguous()?, &coords.contiguous()?);
+    }
     let feat = prepare("bilinear_sample_2d", feat)?;
     let coords = prepare("bilinear_sample_2d", coords)?;
     dims(feat.dims(), coords.dims())?;

@@ -16,6 +16,8 @@ mod conv3d;
 mod conv3d_direct;
 mod fused;
 mod gemm_util;
+mod generic;
+pub(crate) use generic::off_cpu;
 mod grid_sample;
 mod pool3d;
 mod upsample3d;

@@ -311,7 +311,11 @@ fn with_batch(
     name: &'static str,
     f: impl Fn(&Tensor) -> Result<Tensor>,
 ) -> Result<Tensor> {
-    let x = prepare(name, x)?;
+    let x = if super::generic::off_cpu(x) {
+        x.contiguous()?
+    } else {
+        prepare(name, x)?
+    };
     match x.rank() {
         5 => f(&x),
         4 => f(&x.unsqueeze(0)?)?.squeeze(0),
@@ -321,12 +325,24 @@ fn with_batch(
 
 /// `max_pool3d(x, kernel, stride, padding)` of PyTorch (-inf padding, NaN propagating).
 pub fn max_pool3d(x: &Tensor, cfg: Pool3dConfig) -> Result<Tensor> {
-    with_batch(x, "max_pool3d", |x| x.apply_op1(MaxPool3d(cfg)))
+    with_batch(x, "max_pool3d", |x| {
+        if super::generic::off_cpu(x) {
+            super::generic::max_pool3d(x, cfg)
+        } else {
+            x.apply_op1(MaxPool3d(cfg))
+        }
+    })
 }
 
 /// `avg_pool3d(x, kernel, stride, padding)` of PyTorch with `count_include_pad=True`.
 pub fn avg_pool3d(x: &Tensor, cfg: Pool3dConfig) -> Result<Tensor> {
-    with_batch(x, "avg_pool3d", |x| x.apply_op1(AvgPool3d(cfg)))
+    with_batch(x, "avg_pool3d", |x| {
+        if super::generic::off_cpu(x) {
+            super::generic::avg_pool3d(x, cfg)
+        } else {
+            x.apply_op1(AvgPool3d(cfg))
+        }
+    })
 }
 
 #[cfg(test)]

@@ -12,7 +12,11 @@ use rayon::prelude::*;
 use super::{OpsError, f32_slice, prepare};
 
 /// Two taps `(i0, i1, w0, w1)` per output index of one axis.
-fn taps(n_in: usize, n_out: usize, align_corners: bool) -> Vec<(usize, usize, f32, f32)> {
+pub(super) fn taps(
+    n_in: usize,
+    n_out: usize,
+    align_corners: bool,
+) -> Vec<(usize, usize, f32, f32)> {
     let scale = if align_corners {
         if n_out > 1 {
             (n_in - 1) as f32 / (n_out - 1) as f32
@@ -157,7 +161,12 @@ impl CustomOp1 for TrilinearBackward {
 /// Resizes `x` (`B,C,D,H,W`) to `out = [D', H', W']` trilinearly, like
 /// `F.interpolate(x, size=out, mode="trilinear", align_corners=...)`.
 pub fn upsample_trilinear3d(x: &Tensor, out: [usize; 3], align_corners: bool) -> Result<Tensor> {
-    let x = prepare("upsample_trilinear3d", x)?;
+    let generic = super::generic::off_cpu(x);
+    let x = if generic {
+        x.contiguous()?
+    } else {
+        prepare("upsample_trilinear3d", x)?
+    };
     let dims = x.dims();
     if dims.len() != 5 || dims[2..].contains(&0) || out.contains(&0) {
         return Err(OpsError::shape(
@@ -166,6 +175,9 @@ pub fn upsample_trilinear3d(x: &Tensor, out: [usize; 3], align_corners: bool) ->
             dims,
         )
         .into());
+    }
+    if generic {
+        return super::generic::upsample_trilinear3d(&x, out, align_corners);
     }
     x.apply_op1(Trilinear { out, align_corners })
 }
