@@ -459,9 +459,11 @@ unsafe fn weight_grad_band<const CV: usize>(
 /// One band and one (input channel, kernel plane): the nine taps `(b, c)` for output channels
 /// `cob..cob + 16 * CV`, added into `out` (`[9][c_out]`).
 ///
+/// `ybuf` holds `rows * ow` positions of `16 * CV` channels, `xbuf` `rows + 2` padded rows of
+/// `ow + 2`, `out` `9 * c_out` values, and `cob + 16 * CV <= c_out` (asserted).
+///
 /// # Safety
-/// AVX-512F must be available; `ybuf` holds `rows * ow` positions of `16 * CV` channels,
-/// `xbuf` `rows + 2` padded rows of `ow + 2`, `out` `9 * c_out` values, `cob + 16 * CV <= c_out`.
+/// AVX-512F must be available.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn weight_grad_band<const CV: usize>(
@@ -475,8 +477,8 @@ unsafe fn weight_grad_band<const CV: usize>(
 ) {
     use std::arch::x86_64::*;
     let nc = CV * LANES;
-    debug_assert!(ybuf.len() >= rows * ow * nc && xbuf.len() >= (rows + 2) * (ow + 2));
-    debug_assert!(out.len() >= 9 * c_out && cob + nc <= c_out);
+    assert!(ybuf.len() >= rows * ow * nc && xbuf.len() >= (rows + 2) * (ow + 2));
+    assert!(out.len() >= 9 * c_out && cob + nc <= c_out);
     let xrow = ow + 2;
     let mut s = [[_mm512_setzero_ps(); CV]; 9];
     for r in 0..rows {
