@@ -364,15 +364,19 @@ pub(crate) fn backward_weight_item(g: &ConvGeom, x: &[f32], dy: &[f32], dw: &mut
             acc
         })
         .collect();
+    // Sum the partitions in their own layout (contiguous, in partition order), then transpose
+    // once into dW.
+    let mut parts = partials.into_iter();
+    let mut sum = parts.next().expect("at least one partition (od > 0)");
+    for part in parts {
+        for (s, v) in sum.iter_mut().zip(&part) {
+            *s += *v;
+        }
+    }
     let k_len = g.k_len();
-    for part in &partials {
-        for ci in 0..c_in {
-            for tap in 0..27 {
-                let src = &part[(ci * 27 + tap) * c_out..][..c_out];
-                for (co, v) in src.iter().enumerate() {
-                    dw[co * k_len + ci * 27 + tap] += *v;
-                }
-            }
+    for (ck, src) in sum.chunks_exact(c_out).enumerate() {
+        for (co, v) in src.iter().enumerate() {
+            dw[co * k_len + ck] += *v;
         }
     }
 }
