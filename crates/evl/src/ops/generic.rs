@@ -1,5 +1,5 @@
-//! The same ops from candle's own tensor operations, for tensors that are not f32 on the CPU
-//! (candle's CUDA backend above all, where the hand-written kernels of this module do not run).
+//! The same ops from candle's own tensor operations, for tensors off the CPU (candle's CUDA
+//! backend above all, where the hand-written kernels of `ops` do not run).
 //!
 //! Every function here is built only from operations candle implements on all its backends and
 //! differentiates itself (`conv2d`, `index_select`, `gather`, `maximum`, `where_cond`,
