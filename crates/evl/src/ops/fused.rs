@@ -245,7 +245,7 @@ impl FusedHeads {
 mod tests {
     use super::*;
     use crate::ops::conv3d;
-    use crate::ops::testutil::tensor;
+    use crate::ops::testutil::{max_abs, tensor};
 
     #[test]
     fn matches_unfused_layers() {
@@ -293,16 +293,7 @@ mod tests {
                 .relu()
                 .unwrap();
             let y = conv3d(&y, &h.6, Some(&h.7), Conv3dConfig::default()).unwrap();
-            let err: f32 = (y - f)
-                .unwrap()
-                .abs()
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .max(0)
-                .unwrap()
-                .to_scalar()
-                .unwrap();
+            let err = max_abs(&(y - f).unwrap());
             assert!(err < 1e-5, "{err}");
         }
     }

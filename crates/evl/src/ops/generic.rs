@@ -272,20 +272,11 @@ mod tests {
     //! The generic path against the CPU kernels (themselves tested against references and
     //! finite differences), values and gradients, on the CPU.
     use super::*;
-    use crate::ops::testutil::tensor;
+    use crate::ops::testutil::{max_abs, tensor};
     use candle_core::Var;
 
     fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
-        (a - b)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap()
+        max_abs(&(a - b).unwrap())
     }
 
     /// Both implementations of one op on the same inputs: outputs and the gradients of
@@ -315,17 +306,7 @@ mod tests {
         let (yk, gk) = run(kernel);
         let (yg, gg) = run(generic);
         assert_eq!(yk.dims(), yg.dims(), "{what}: output shape");
-        let scale = |t: &Tensor| {
-            1.0 + t
-                .abs()
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .max(0)
-                .unwrap()
-                .to_scalar::<f32>()
-                .unwrap()
-        };
+        let scale = |t: &Tensor| 1.0 + max_abs(t);
         let d = max_diff(&yk, &yg);
         assert!(d <= tol * scale(&yk), "{what}: outputs differ by {d}");
         for (i, (a, b)) in gk.iter().zip(&gg).enumerate() {

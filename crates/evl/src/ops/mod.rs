@@ -202,4 +202,16 @@ pub(crate) mod testutil {
         let b: Vec<f32> = g.flatten_all().unwrap().to_vec1().unwrap();
         a.iter().zip(&b).map(|(x, y)| *x as f64 * *y as f64).sum()
     }
+
+    /// Largest absolute value of a tensor.
+    pub fn max_abs(t: &Tensor) -> f32 {
+        t.abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+    }
 }
