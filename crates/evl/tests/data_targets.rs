@@ -629,13 +629,16 @@ fn bad_files_are_rejected_with_file_and_line() {
     // without visibility files every box counts as visible
     let scene = SceneData::open(&bad).expect("open");
     assert!(scene.visible.iter().all(|v| v.len() == scene.boxes.len()));
-    // images are read per snippet: a missing folder is an error naming the file
-    let err = scene
-        .snippet(END_FRAME, 10, &[Stream::Rgb])
-        .expect_err("no images")
-        .to_string();
+    // images are read per snippet, in parallel: a missing folder is an error naming the earliest
+    // frame's file, every time
     let first = format!("vignette{:07}.jpg", END_FRAME - 9);
-    assert!(err.contains(&first), "{err}");
+    for _ in 0..8 {
+        let err = scene
+            .snippet(END_FRAME, 10, &[Stream::Rgb])
+            .expect_err("no images")
+            .to_string();
+        assert!(err.contains(&first), "{err}");
+    }
 
     std::fs::write(bad.join("trajectory.csv"), "tracking_timestamp_us\n1\n").unwrap();
     let err = SceneData::open(&bad)

@@ -276,7 +276,8 @@ impl SceneData {
                             path: self.dir.join("depth"),
                         }),
                     })
-                    .collect::<Result<Vec<_>, _>>()?;
+                    .collect::<Vec<_>>();
+                let maps = first_error_in_order(maps)?;
                 let flat: Vec<f32> = maps.concat();
                 let (h, w) = (cal.height as usize, cal.width as usize);
                 Some(Tensor::from_vec(flat, (t, h, w), &Device::Cpu)?)
@@ -317,13 +318,21 @@ impl SceneData {
     }
 }
 
+/// The values of frames read in parallel, or the error of the earliest failing frame (rayon's own
+/// `collect` into a `Result` returns whichever error some thread saw first, so a folder missing
+/// all its images would name a different file from run to run).
+fn first_error_in_order<T>(per_frame: Vec<Result<T, DataError>>) -> Result<Vec<T>, DataError> {
+    per_frame.into_iter().collect()
+}
+
 fn load_stream(cam: &SceneCamera, frames: &[usize]) -> Result<StreamSnippet, DataError> {
     let cal = &cam.calibration;
     let tw = camera_tw(cal, cam.stream)?;
     let planes = frames
         .par_iter()
         .map(|&f| read_image(&cam.image_path(f), cam.stream, cal))
-        .collect::<Result<Vec<_>, _>>()?;
+        .collect::<Vec<_>>();
+    let planes = first_error_in_order(planes)?;
     let (c, h, w) = (
         cam.stream.channels(),
         cal.height as usize,
