@@ -3,9 +3,10 @@
 batch 1, float32), so the two tables can be compared row by row.
 
 Usage: python3 crates/evl/scripts/conv3d_torch_bench.py [--threads N] [--reps R]
-Forward = conv3d(x, w, b); backward = grad of sum(y * g) w.r.t. x, w and b (one call), like the Rust
-bench. `fwd+bwd` is that call as measured (forward under autograd plus backward), the backward
-column that minus the no-grad forward. GFLOP/s counts 2 * C_out * C_in * 27 * D*H*W per forward pass and twice that per backward pass.
+Forward = conv3d(x, w, b) under no_grad; backward = grad of sum(y * g) w.r.t. x, w and b (one
+autograd call on a graph built once and retained), like the Rust bench; `fwd+bwd` = a forward under
+autograd and its backward, as one training step pays them. GFLOP/s counts 2 * C_out * C_in * 27 *
+D*H*W per forward pass and twice that per backward pass.
 """
 import argparse
 import time
@@ -47,13 +48,15 @@ def main():
         bg = b.clone().requires_grad_(True)
         gy = torch.randn(1, c_out, n, n, n, generator=g)
 
-        def bwd():
+        def step():
             y = F.conv3d(xg, wg, bg, stride=1, padding=1)
             torch.autograd.grad(y, (xg, wg, bg), gy)
 
-        # the backward timing includes one forward, so subtract the forward time measured above
-        t_step = best_of(bwd, args.reps)
-        t_bwd = max(t_step - t_fwd, 1e-9)
+        t_step = best_of(step, args.reps)
+        # The backward alone: one graph, its backward run repeatedly.
+        y = F.conv3d(xg, wg, bg, stride=1, padding=1)
+        t_bwd = best_of(lambda: torch.autograd.grad(y, (xg, wg, bg), gy, retain_graph=True), args.reps)
+        del y
         name = f"{c_in}->{c_out} @ {n}^3"
         print(
             f"{name:<22} {t_fwd * 1e3:>9.1f} {flops / t_fwd / 1e9:>12.1f} "

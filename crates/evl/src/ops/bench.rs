@@ -4,9 +4,8 @@
 //! the same as `crates/evl/scripts/conv3d_torch_bench.py` for PyTorch. Run in release, e.g.
 //! `cargo bench -p egovox-evl --bench conv3d`. Backward = dX, dW and dBias; the `dX` and `dW`
 //! columns time the two gradients alone (on plain slices, without the tensor wrapping), `fwd+bwd`
-//! one forward and one backward run back to back (what a training step pays per convolution; the
-//! PyTorch script measures its backward as that minus its forward, so this is the column to
-//! compare without that subtraction's noise).
+//! one forward and one backward run back to back (what a training step pays per convolution). The
+//! PyTorch script prints the same columns: its backward runs repeatedly on one retained graph.
 
 use std::time::Instant;
 

@@ -632,9 +632,13 @@ fn grads(
     let grad = grad.contiguous()?;
     let in_dims: [usize; 5] = x.dims5()?.into();
     let w_dims: [usize; 5] = w.dims5()?.into();
-    let dx = grad.apply_op2_no_bwd(w, &Conv3dBackwardInput { cfg, in_dims })?;
-    let dw = x.apply_op2_no_bwd(&grad, &Conv3dBackwardWeight { cfg, w_dims })?;
-    Ok((Some(dx), Some(dw)))
+    // The two gradients run side by side: each is a parallel loop whose last items leave a thread
+    // idle, and on small volumes those tails were a visible part of the backward.
+    let (dx, dw) = rayon::join(
+        || grad.apply_op2_no_bwd(w, &Conv3dBackwardInput { cfg, in_dims }),
+        || x.apply_op2_no_bwd(&grad, &Conv3dBackwardWeight { cfg, w_dims }),
+    );
+    Ok((Some(dx?), Some(dw?)))
 }
 
 impl CustomOp2 for Conv3dOp {

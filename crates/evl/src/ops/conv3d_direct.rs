@@ -32,12 +32,45 @@ const MAX_KW: usize = 8;
 /// Output rows per parallel work item.
 const ROWS_PER_ITEM: usize = 16;
 
-fn enabled() -> bool {
-    static ON: OnceLock<bool> = OnceLock::new();
-    *ON.get_or_init(|| {
-        let forced_off = std::env::var("EGOVOX_CONV3D").is_ok_and(|v| v == "gemm");
-        !forced_off && cpu_has_avx512()
+/// Which direct kernels this CPU runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Isa {
+    /// The AVX-512 forward and weight-gradient kernels of this file.
+    Avx512,
+    /// The AVX2 + FMA forward kernel (`conv3d_avx2.rs`); weight gradients stay on the GEMM path.
+    Avx2,
+    /// vol2col + GEMM everywhere.
+    Gemm,
+}
+
+fn isa() -> Isa {
+    static ISA: OnceLock<Isa> = OnceLock::new();
+    *ISA.get_or_init(|| {
+        let var = std::env::var("EGOVOX_CONV3D").unwrap_or_default();
+        if var == "gemm" {
+            Isa::Gemm
+        } else if cpu_has_avx512() && var != "avx2" {
+            Isa::Avx512
+        } else if cpu_has_avx2_fma() {
+            Isa::Avx2
+        } else {
+            Isa::Gemm
+        }
     })
+}
+
+fn enabled() -> bool {
+    isa() != Isa::Gemm
+}
+
+#[cfg(target_arch = "x86_64")]
+fn cpu_has_avx2_fma() -> bool {
+    std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn cpu_has_avx2_fma() -> bool {
+    false
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -52,12 +85,16 @@ fn cpu_has_avx512() -> bool {
 
 /// Whether the direct kernel computes this convolution on this CPU.
 pub(crate) fn applies(g: &ConvGeom) -> bool {
+    geometry_fits(g) && enabled()
+}
+
+/// The geometries both direct forward kernels compute.
+fn geometry_fits(g: &ConvGeom) -> bool {
     g.stride == [1; 3]
         && g.c_out.is_multiple_of(CB)
         && g.k[2] <= MAX_KW
         && g.k != [1; 3]
         && g.out_dims.iter().all(|&o| o > 0)
-        && enabled()
 }
 
 /// Forward of one batch item (`out`: `c_out x n_out`, overwritten). The caller checks
@@ -80,6 +117,24 @@ pub(crate) fn forward_item(
     if let Some(b) = bias {
         assert_eq!(b.len(), g.c_out, "direct conv3d: bias size");
     }
+    match isa() {
+        Isa::Avx2 => super::conv3d_avx2::forward_item(g, x, w, bias, relu, out),
+        _ => forward_avx512(g, x, w, bias, relu, out),
+    }
+}
+
+fn forward_avx512(
+    g: &ConvGeom,
+    x: &[f32],
+    w: &[f32],
+    bias: Option<&[f32]>,
+    relu: bool,
+    out: &mut [f32],
+) {
+    assert!(
+        cpu_has_avx512(),
+        "AVX-512 conv3d kernel on a CPU without it"
+    );
     let wt = block_weights(g, w);
     run(g, x, &wt, bias, relu, out);
 }
@@ -109,7 +164,7 @@ fn run(g: &ConvGeom, x: &[f32], wt: &[f32], bias: Option<&[f32]>, relu: bool, ou
         let (band, d) = (item / od, item % od);
         let h0 = band * ROWS_PER_ITEM;
         let h1 = (h0 + ROWS_PER_ITEM).min(oh);
-        // SAFETY: `applies` (checked by the callers) includes AVX-512F support; the sizes
+        // SAFETY: `forward_avx512` asserted AVX-512F support; the sizes
         // were asserted by `forward_item`; rows (d, h0..h1) of every channel belong to this item.
         unsafe { rows_x86(g, x, wt, bias, relu, out_ptr, d, h0, h1) };
     });
@@ -323,7 +378,7 @@ pub(crate) fn weight_grad_applies(g: &ConvGeom) -> bool {
         && g.k == [3; 3]
         && g.c_out.is_multiple_of(LANES)
         && g.out_dims.iter().all(|&o| o > 0)
-        && enabled()
+        && isa() == Isa::Avx512
 }
 
 /// Number of fixed output-plane partitions of the weight gradient (the sum over them runs in a
@@ -568,10 +623,25 @@ mod tests {
 
     /// The direct kernel equals the vol2col + GEMM path (itself tested against a naive
     /// convolution and finite differences) on odd widths, borders, kernels and channel counts.
+    type Forward = fn(&ConvGeom, &[f32], &[f32], Option<&[f32]>, bool, &mut [f32]);
+
+    /// The direct kernels of this CPU (the AVX2 one is checked on AVX-512 CPUs too).
+    fn direct_kernels() -> Vec<(&'static str, Forward)> {
+        let mut k: Vec<(&'static str, Forward)> = Vec::new();
+        if cpu_has_avx512() {
+            k.push(("avx512", forward_avx512));
+        }
+        if cpu_has_avx2_fma() {
+            k.push(("avx2", crate::ops::conv3d_avx2::forward_item));
+        }
+        k
+    }
+
     #[test]
     fn direct_equals_gemm_path() {
-        if !cpu_has_avx512() {
-            eprintln!("skipped: no AVX-512F on this CPU, the direct kernel is never used here");
+        let kernels = direct_kernels();
+        if kernels.is_empty() {
+            eprintln!("skipped: neither AVX-512F nor AVX2 + FMA on this CPU");
             return;
         }
         /// (c_in, c_out, dims, kernel, padding)
@@ -593,21 +663,23 @@ mod tests {
                 padding: pad,
             };
             let g = ConvGeom::new(c_in, dims, c_out, k, cfg).unwrap();
-            assert!(applies(&g), "case {n} should take the direct kernel");
+            assert!(geometry_fits(&g), "case {n} should take the direct kernel");
             let x = fill(c_in * g.n_in(), 1 + n as u32);
             let w = fill(c_out * g.k_len(), 100 + n as u32);
             let b = fill(c_out, 200 + n as u32);
             for (bias, relu) in [(None, false), (Some(b.as_slice()), true)] {
-                let mut direct = vec![f32::NAN; c_out * g.n_out()];
                 let mut gemm = vec![f32::NAN; c_out * g.n_out()];
-                forward_item(&g, &x, &w, bias, relu, &mut direct);
                 forward_item_gemm(&g, &x, &w, bias, relu, &mut gemm);
-                for (i, (d, r)) in direct.iter().zip(&gemm).enumerate() {
-                    assert!(
-                        (d - r).abs() <= 1e-4 * (1.0 + r.abs()),
-                        "case {n} (bias {}, relu {relu}) output {i}: direct {d}, gemm {r}",
-                        bias.is_some()
-                    );
+                for &(name, forward) in &kernels {
+                    let mut direct = vec![f32::NAN; c_out * g.n_out()];
+                    forward(&g, &x, &w, bias, relu, &mut direct);
+                    for (i, (d, r)) in direct.iter().zip(&gemm).enumerate() {
+                        assert!(
+                            (d - r).abs() <= 1e-4 * (1.0 + r.abs()),
+                            "{name} case {n} (bias {}, relu {relu}) output {i}: direct {d}, gemm {r}",
+                            bias.is_some()
+                        );
+                    }
                 }
             }
         }

@@ -13,6 +13,7 @@
 mod affine;
 pub mod bench;
 mod conv3d;
+mod conv3d_avx2;
 mod conv3d_direct;
 mod fused;
 mod gemm_util;
