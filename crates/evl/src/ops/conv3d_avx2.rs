@@ -12,14 +12,13 @@ use rayon::prelude::*;
 
 use super::SyncPtr;
 use super::conv3d::ConvGeom;
+use super::conv3d_direct::{block_weights, for_each_row_band};
 
 /// Output channels per register block: blocks of [`CB_WIDE`], the rest in blocks of [`CB`].
 const CB_WIDE: usize = 6;
 const CB: usize = 4;
 /// f32 lanes of one ymm register.
 const LANES: usize = 8;
-/// Output rows per parallel work item.
-const ROWS_PER_ITEM: usize = 16;
 
 /// Forward of one batch item (`out`: `c_out x n_out`, overwritten). The caller checks the
 /// geometry (stride 1, `c_out` a multiple of 8, `k_w <= 8`), the sizes, and AVX2 + FMA support.
@@ -35,19 +34,12 @@ pub(super) fn forward_item(
         g.stride == [1; 3] && g.c_out.is_multiple_of(CB),
         "AVX2 conv3d called for an unsupported geometry"
     );
-    let wt = block_weights(g, w);
+    let wt = block_weights(g, w, channel_blocks(g.c_out));
     let x_pad = pad_w(g, x);
-    let [od, oh, _] = g.out_dims;
     let out_ptr = SyncPtr(out.as_mut_ptr());
-    let bands = oh.div_ceil(ROWS_PER_ITEM);
-    // As in the AVX-512 kernel: items run over `d` inside a band of rows, so neighbouring items
-    // share two of their three input planes.
-    (0..bands * od).into_par_iter().for_each(|item| {
-        let (band, d) = (item / od, item % od);
-        let h0 = band * ROWS_PER_ITEM;
-        let h1 = (h0 + ROWS_PER_ITEM).min(oh);
+    for_each_row_band(g, |d, h0, h1| {
         // SAFETY: the caller checked AVX2 + FMA; `x_pad` and `wt` have the layouts built above;
-        // rows (d, h0..h1) of every channel belong to this item alone.
+        // rows (d, h0..h1) of every channel belong to this call alone.
         unsafe { rows(g, &x_pad, &wt, bias, relu, out_ptr, d, h0, h1) };
     });
 }
@@ -98,21 +90,6 @@ fn channel_blocks(c_out: usize) -> Vec<(usize, usize)> {
     blocks
 }
 
-/// Weights reordered per register block to `[ci][kd][kh][kw][width]` (the weights one input
-/// value is multiplied with are adjacent); the block at `co0` starts at `co0 * k_len`.
-fn block_weights(g: &ConvGeom, w: &[f32]) -> Vec<f32> {
-    let k_len = g.k_len();
-    let mut wt = vec![0f32; w.len()];
-    for (co0, width) in channel_blocks(g.c_out) {
-        for i in 0..width {
-            for ck in 0..k_len {
-                wt[co0 * k_len + ck * width + i] = w[(co0 + i) * k_len + ck];
-            }
-        }
-    }
-    wt
-}
-
 /// One register block: output channels `co0..co0 + width` of row `(d, h)` from column `w0`.
 struct RowJob<'a> {
     g: &'a ConvGeom,
@@ -146,7 +123,7 @@ unsafe fn rows(
 ///
 /// # Safety
 /// AVX2 and FMA must be available; `x_pad` and `wt` must have the layouts of [`pad_w`] and
-/// [`block_weights`] for `g`; `out` must hold `c_out x n_out` values, and no other thread may
+/// `block_weights` over [`channel_blocks`] for `g`; `out` must hold `c_out x n_out` values, and no other thread may
 /// write those rows.
 #[cfg(target_arch = "x86_64")]
 #[allow(clippy::too_many_arguments)]

@@ -135,37 +135,49 @@ fn forward_avx512(
         cpu_has_avx512(),
         "AVX-512 conv3d kernel on a CPU without it"
     );
-    let wt = block_weights(g, w);
+    let wt = block_weights(g, w, (0..g.c_out).step_by(CB).map(|co0| (co0, CB)));
     run(g, x, &wt, bias, relu, out);
 }
 
-/// Weights reordered to `[co_block][ci][kd][kh][kw][CB]`, so the `CB` weights one input value
-/// is multiplied with are adjacent.
-fn block_weights(g: &ConvGeom, w: &[f32]) -> Vec<f32> {
+/// Weights reordered per register block `(co0, width)` to `[ci][kd][kh][kw][width]`, so the
+/// weights one input value is multiplied with are adjacent; the block at `co0` starts at
+/// `co0 * k_len` (both direct forward kernels; blocks of [`CB`] here).
+pub(super) fn block_weights(
+    g: &ConvGeom,
+    w: &[f32],
+    blocks: impl IntoIterator<Item = (usize, usize)>,
+) -> Vec<f32> {
     let k_len = g.k_len();
     let mut wt = vec![0f32; w.len()];
-    for co in 0..g.c_out {
-        let (blk, i) = (co / CB, co % CB);
-        for ck in 0..k_len {
-            wt[(blk * k_len + ck) * CB + i] = w[co * k_len + ck];
+    for (co0, width) in blocks {
+        for i in 0..width {
+            for ck in 0..k_len {
+                wt[co0 * k_len + ck * width + i] = w[(co0 + i) * k_len + ck];
+            }
         }
     }
     wt
 }
 
-fn run(g: &ConvGeom, x: &[f32], wt: &[f32], bias: Option<&[f32]>, relu: bool, out: &mut [f32]) {
+/// Runs `rows(d, h0, h1)` in parallel over every output plane `d` and band `h0..h1` of up to
+/// [`ROWS_PER_ITEM`] rows; each call owns those rows of every output channel.
+pub(super) fn for_each_row_band(g: &ConvGeom, rows: impl Fn(usize, usize, usize) + Sync) {
     let [od, oh, _] = g.out_dims;
-    let out_ptr = SyncPtr(out.as_mut_ptr());
-    // Items run over `d` inside a band of `ROWS_PER_ITEM` rows: rayon hands each thread a
-    // contiguous range of items, so the next item (d + 1) finds two of its three input planes'
-    // rows of the band still in cache.
+    // Items run over `d` inside a band: rayon hands each thread a contiguous range of items, so
+    // the next item (d + 1) finds two of its three input planes' rows of the band still in cache.
     let bands = oh.div_ceil(ROWS_PER_ITEM);
     (0..bands * od).into_par_iter().for_each(|item| {
         let (band, d) = (item / od, item % od);
         let h0 = band * ROWS_PER_ITEM;
-        let h1 = (h0 + ROWS_PER_ITEM).min(oh);
-        // SAFETY: `forward_avx512` asserted AVX-512F support; the sizes
-        // were asserted by `forward_item`; rows (d, h0..h1) of every channel belong to this item.
+        rows(d, h0, (h0 + ROWS_PER_ITEM).min(oh));
+    });
+}
+
+fn run(g: &ConvGeom, x: &[f32], wt: &[f32], bias: Option<&[f32]>, relu: bool, out: &mut [f32]) {
+    let out_ptr = SyncPtr(out.as_mut_ptr());
+    for_each_row_band(g, |d, h0, h1| {
+        // SAFETY: `forward_avx512` asserted AVX-512F support; the sizes were asserted by
+        // `forward_item`; rows (d, h0..h1) of every channel belong to this call.
         unsafe { rows_x86(g, x, wt, bias, relu, out_ptr, d, h0, h1) };
     });
 }
