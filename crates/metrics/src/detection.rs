@@ -329,86 +329,146 @@ pub fn pool_matches(
     groups: &[GroupMatches],
     config: &DetectionEvalConfig,
 ) -> Result<DetectionMetrics, MetricsError> {
-    config.validate()?;
-    let recall_thresholds = linspace(0.0, 1.0, config.recall_points);
-    let n_thr = config.iou_thresholds.len();
-    let mut by_class: BTreeMap<u32, Vec<&ClassGroupMatches>> = BTreeMap::new();
-    for m in groups.iter().flat_map(|g| &g.classes) {
-        if m.tp.len() != n_thr + 1 {
+    let mut pool = MatchPool::default();
+    for g in groups {
+        pool.add(g)?;
+    }
+    pool.metrics(config)
+}
+
+/// Matched groups pooled class by class, in the order they were added: every evaluated
+/// detection's score and whether it matched at each IoU threshold, and each class's GT count.
+/// This is all the metrics of the groups need, so a running evaluation adds each group's
+/// [`GroupMatches`] as it comes and keeps about 20 bytes per detection, not the groups.
+#[derive(Debug, Clone, Default)]
+pub struct MatchPool {
+    /// IoU thresholds of the matches (with the precision/recall one last), once one was added.
+    thresholds: Option<usize>,
+    classes: BTreeMap<u32, PooledClass>,
+    groups: usize,
+}
+
+/// One class of a [`MatchPool`].
+#[derive(Debug, Clone, Default)]
+struct PooledClass {
+    /// Scores in the order added: group order, descending within a group.
+    scores: Vec<f64>,
+    /// `tp[k][i]`: whether detection `i` matched a GT at threshold `k`.
+    tp: Vec<Vec<bool>>,
+    num_gt: usize,
+}
+
+impl MatchPool {
+    /// Adds one group's matches; matches made with another number of IoU thresholds than the
+    /// groups before are refused.
+    pub fn add(&mut self, group: &GroupMatches) -> Result<(), MetricsError> {
+        let mut thresholds = self.thresholds;
+        for m in &group.classes {
+            if let Some(n) = thresholds
+                && m.tp.len() != n
+            {
+                return Err(MetricsError::Config(format!(
+                    "matches made with {} IoU thresholds pooled with matches made with {}",
+                    m.tp.len().saturating_sub(1),
+                    n.saturating_sub(1)
+                )));
+            }
+            thresholds = Some(m.tp.len());
+        }
+        self.thresholds = thresholds;
+        for m in &group.classes {
+            let c = self.classes.entry(m.class_id).or_default();
+            if c.tp.is_empty() {
+                c.tp = vec![Vec::new(); m.tp.len()];
+            }
+            c.scores.extend_from_slice(&m.scores);
+            for (pooled, tp) in c.tp.iter_mut().zip(&m.tp) {
+                pooled.extend_from_slice(tp);
+            }
+            c.num_gt += m.num_gt;
+        }
+        self.groups += 1;
+        Ok(())
+    }
+
+    /// Groups added so far.
+    pub fn groups(&self) -> usize {
+        self.groups
+    }
+
+    /// Detections held (all classes).
+    pub fn detections(&self) -> usize {
+        self.classes.values().map(|c| c.scores.len()).sum()
+    }
+
+    /// The metrics of the groups added so far.
+    pub fn metrics(&self, config: &DetectionEvalConfig) -> Result<DetectionMetrics, MetricsError> {
+        config.validate()?;
+        let recall_thresholds = linspace(0.0, 1.0, config.recall_points);
+        let n_thr = config.iou_thresholds.len();
+        if let Some(n) = self.thresholds
+            && n != n_thr + 1
+        {
             return Err(MetricsError::Config(format!(
                 "matches made with {} IoU thresholds pooled with a config of {}",
-                m.tp.len().saturating_sub(1),
+                n.saturating_sub(1),
                 n_thr
             )));
         }
-        by_class.entry(m.class_id).or_default().push(m);
-    }
-    let (mut total_tp, mut total_det, mut total_gt) = (0usize, 0usize, 0usize);
-    let mut per_class = BTreeMap::new();
-    for (class_id, parts) in by_class {
-        // Pool in group order, then a stable sort by descending score: equal scores keep the
-        // group order, as pycocotools' mergesort does.
-        let mut pooled: Vec<(f64, usize, usize)> = parts
-            .iter()
-            .enumerate()
-            .flat_map(|(p, m)| m.scores.iter().enumerate().map(move |(d, &s)| (s, p, d)))
-            .collect();
-        pooled.sort_by(|a, b| b.0.total_cmp(&a.0));
-        let num_gt: usize = parts.iter().map(|m| m.num_gt).sum();
-        let num_pred = pooled.len();
-        let tp_pr = pooled
-            .iter()
-            .filter(|&&(_, p, d)| parts[p].tp[n_thr][d])
-            .count();
-        total_tp += tp_pr;
-        total_det += num_pred;
-        total_gt += num_gt;
-        let mut curves = Vec::new();
-        let mut ap_per_iou = Vec::new();
-        if num_gt > 0 {
-            for (k, &t) in config.iou_thresholds.iter().enumerate() {
-                let tp: Vec<bool> = pooled.iter().map(|&(_, p, d)| parts[p].tp[k][d]).collect();
-                let curve = pr_curve(
-                    t,
-                    pooled.iter().map(|x| x.0).collect(),
-                    &tp,
-                    num_gt,
-                    &recall_thresholds,
-                );
-                ap_per_iou.push(mean(curve.interpolated.iter().copied()).unwrap_or(0.0));
-                curves.push(curve);
+        let (mut total_tp, mut total_det, mut total_gt) = (0usize, 0usize, 0usize);
+        let mut per_class = BTreeMap::new();
+        for (&class_id, c) in &self.classes {
+            // A stable sort by descending score: equal scores keep the group order, as
+            // pycocotools' mergesort does.
+            let mut order: Vec<usize> = (0..c.scores.len()).collect();
+            order.sort_by(|&a, &b| c.scores[b].total_cmp(&c.scores[a]));
+            let num_pred = order.len();
+            let tp_pr = c.tp[n_thr].iter().filter(|&&t| t).count();
+            total_tp += tp_pr;
+            total_det += num_pred;
+            total_gt += c.num_gt;
+            let mut curves = Vec::new();
+            let mut ap_per_iou = Vec::new();
+            if c.num_gt > 0 {
+                let scores: Vec<f64> = order.iter().map(|&i| c.scores[i]).collect();
+                for (k, &t) in config.iou_thresholds.iter().enumerate() {
+                    let tp: Vec<bool> = order.iter().map(|&i| c.tp[k][i]).collect();
+                    let curve = pr_curve(t, scores.clone(), &tp, c.num_gt, &recall_thresholds);
+                    ap_per_iou.push(mean(curve.interpolated.iter().copied()).unwrap_or(0.0));
+                    curves.push(curve);
+                }
             }
-        }
-        let ap = mean(ap_per_iou.iter().copied());
-        per_class.insert(
-            class_id,
-            ClassMetrics {
+            let ap = mean(ap_per_iou.iter().copied());
+            per_class.insert(
                 class_id,
-                num_gt,
-                num_pred,
-                ap_per_iou,
-                ap,
-                curves,
-                true_positives_pr_iou: tp_pr,
-            },
-        );
-    }
+                ClassMetrics {
+                    class_id,
+                    num_gt: c.num_gt,
+                    num_pred,
+                    ap_per_iou,
+                    ap,
+                    curves,
+                    true_positives_pr_iou: tp_pr,
+                },
+            );
+        }
 
-    let mut metrics = DetectionMetrics {
-        iou_thresholds: config.iou_thresholds.clone(),
-        recall_thresholds,
-        map: mean(per_class.values().filter_map(|c| c.ap)),
-        map_25: None,
-        map_50: None,
-        pr_iou: config.pr_iou,
-        precision: (total_det > 0).then(|| total_tp as f64 / total_det as f64),
-        recall: (total_gt > 0).then(|| total_tp as f64 / total_gt as f64),
-        num_groups: groups.len(),
-        per_class,
-    };
-    metrics.map_25 = metrics.map_at(0.25);
-    metrics.map_50 = metrics.map_at(0.5);
-    Ok(metrics)
+        let mut metrics = DetectionMetrics {
+            iou_thresholds: config.iou_thresholds.clone(),
+            recall_thresholds,
+            map: mean(per_class.values().filter_map(|c| c.ap)),
+            map_25: None,
+            map_50: None,
+            pr_iou: config.pr_iou,
+            precision: (total_det > 0).then(|| total_tp as f64 / total_det as f64),
+            recall: (total_gt > 0).then(|| total_tp as f64 / total_gt as f64),
+            num_groups: self.groups,
+            per_class,
+        };
+        metrics.map_25 = metrics.map_at(0.25);
+        metrics.map_50 = metrics.map_at(0.5);
+        Ok(metrics)
+    }
 }
 
 fn validate_groups(groups: &[EvalGroup]) -> Result<(), MetricsError> {
@@ -569,14 +629,19 @@ mod tests {
         let cfg = DetectionEvalConfig::default();
         let batch = evaluate_detections(&groups, &cfg).unwrap();
         let mut running = Vec::new();
+        let mut pool = MatchPool::default();
         for (i, g) in groups.iter().enumerate() {
-            running.push(match_group(g, i, &cfg).unwrap());
-            let so_far = pool_matches(&running, &cfg).unwrap();
+            let m = match_group(g, i, &cfg).unwrap();
+            pool.add(&m).unwrap();
+            running.push(m);
+            let so_far = pool.metrics(&cfg).unwrap();
             assert_eq!(
                 format!("{so_far:?}"),
                 format!("{:?}", evaluate_detections(&groups[..=i], &cfg).unwrap())
             );
         }
+        assert_eq!(pool.groups(), groups.len());
+        assert_eq!(pool.detections(), 5 * groups.len());
         assert_eq!(
             format!("{:?}", pool_matches(&running, &cfg).unwrap()),
             format!("{batch:?}")
@@ -593,6 +658,12 @@ mod tests {
             ..Default::default()
         };
         assert!(pool_matches(&running, &other).is_err());
+        assert!(pool.metrics(&other).is_err());
+        // A pool takes matches of one threshold set only.
+        let fewer = match_group(&groups[0], 0, &other).unwrap();
+        let err = pool.add(&fewer).unwrap_err().to_string();
+        assert!(err.contains("1 IoU thresholds"), "{err}");
+        assert_eq!(pool.groups(), groups.len(), "a refused group is not added");
     }
 
     #[test]

@@ -4,7 +4,9 @@
 //! they were predicted in), `scene/obbs` (the tracked scene), `gt/mesh` and `scene/mesh`.
 //! Snippet level: each snippet's detections against the GT boxes whose centre lies inside that
 //! snippet's voxel grid (the recording carries no per-frame visibility, so in-grid stands for
-//! visible), pooled over snippets. Sequence level: the last tracked scene against all GT boxes.
+//! visible), pooled over snippets. Each snippet is matched when it comes, against the GT then in
+//! force (one that comes before any GT waits for it), and only its detections' scores and matches
+//! are kept, so a long run holds about 20 bytes per detection. Sequence level: the last tracked scene against all GT boxes.
 //! Surface: the last fused mesh against the GT mesh (10,000 seeded samples, exact distances).
 //! Every `every` snippets the running metrics go out on `eval/metrics`; at the end of the stream
 //! (all the nodes it follows have ended) it writes `report.json`, `report.md` and PNG plots
@@ -20,8 +22,8 @@ use egovox_geom::VoxelGridSpec;
 use egovox_metrics::plot::{Chart, Series, bar_chart, histogram, line_chart};
 use egovox_metrics::{
     ASE_CLASSES, Detection, DetectionEvalConfig, DetectionMetrics, DetectionSummary, EvalGroup,
-    GroundTruth, GroupMatches, SurfaceEvalConfig, SurfaceEvaluation, TriMesh, evaluate_sequence,
-    evaluate_surface, match_group, pool_matches,
+    GroundTruth, MatchPool, SurfaceEvalConfig, SurfaceEvaluation, TriMesh, evaluate_sequence,
+    evaluate_surface, match_group,
 };
 use egovox_proto::{topics, v1};
 
@@ -55,6 +57,9 @@ impl Default for EvaluatorConfig {
 #[derive(Debug, Clone, Default)]
 pub struct EvaluatorSummary {
     pub snippets: u64,
+    /// Snippets left out of the snippet-level metrics: more than [`MAX_SNIPPETS_WITHOUT_GT`]
+    /// came before any GT.
+    pub unevaluated: u64,
     pub rejected: u64,
     /// `report.json` as written (without the caller's runtime section).
     pub report: serde_json::Value,
@@ -276,47 +281,84 @@ pub fn write_report(
     Ok(files)
 }
 
+/// Snippets held while no GT has come (matched when it does). A recording sends its GT before
+/// its first frame, so a stream that has sent this many snippets without GT has none (a live
+/// device); the oldest are then dropped from the evaluation, and counted.
+pub const MAX_SNIPPETS_WITHOUT_GT: usize = 1024;
+
 /// State of a running evaluation.
 #[derive(Default)]
 struct State {
-    gt: Vec<GroundTruth>,
-    /// Snippets: detections and the grid they were predicted in.
-    snippets: Vec<(Vec<Detection>, VoxelGridSpec)>,
-    /// Matches of the first `matched` snippets against the current GT, made once each, so the
-    /// running metrics cost a pooling, not a re-evaluation of every snippet so far.
-    matches: Vec<GroupMatches>,
-    matched: usize,
+    /// The GT boxes in force; `None` until the first GT message.
+    gt: Option<Vec<GroundTruth>>,
+    /// Snippets that came before any GT: detections and the grid they were predicted in.
+    pending: std::collections::VecDeque<(Vec<Detection>, VoxelGridSpec)>,
+    /// Every snippet matched so far, each against the GT in force when it came (or, for those
+    /// that came before any GT, against the first GT). Holds each detection's score and matches,
+    /// not the snippets: memory grows by about 20 bytes per evaluated detection.
+    pool: MatchPool,
+    /// Snippets dropped unmatched (more than [`MAX_SNIPPETS_WITHOUT_GT`] came before any GT).
+    dropped_without_gt: u64,
     scene: Option<Vec<Detection>>,
     gt_mesh: Option<TriMesh>,
     scene_mesh: Option<TriMesh>,
 }
 
 impl State {
-    fn snippet_metrics(&mut self, cfg: &DetectionEvalConfig) -> Option<DetectionMetrics> {
-        if self.gt.is_empty() || self.snippets.is_empty() {
+    /// A snippet's detections: matched now against the GT in its grid, or held until GT comes.
+    fn add_snippet(
+        &mut self,
+        index: u64,
+        detections: Vec<Detection>,
+        grid: VoxelGridSpec,
+        cfg: &DetectionEvalConfig,
+    ) {
+        let Some(gt) = &self.gt else {
+            if self.pending.len() == MAX_SNIPPETS_WITHOUT_GT {
+                if self.dropped_without_gt == 0 {
+                    tracing::warn!(
+                        "no ground truth after {MAX_SNIPPETS_WITHOUT_GT} snippets: the oldest \
+                         go unevaluated from now on"
+                    );
+                }
+                self.pending.pop_front();
+                self.dropped_without_gt += 1;
+            }
+            self.pending.push_back((detections, grid));
+            return;
+        };
+        let group = EvalGroup {
+            ground_truth: gt_in_grid(gt, &grid),
+            detections,
+        };
+        // Boxes were validated on arrival; a group that still fails is a bug to see.
+        match match_group(&group, index as usize, cfg).and_then(|m| self.pool.add(&m)) {
+            Ok(()) => {}
+            Err(e) => tracing::error!(error = %e, "snippet {index} not evaluated"),
+        }
+    }
+
+    /// New GT: later snippets are matched against it, and those held for want of GT now.
+    fn set_gt(&mut self, gt: Vec<GroundTruth>, cfg: &DetectionEvalConfig) {
+        self.gt = Some(gt);
+        let held = std::mem::take(&mut self.pending);
+        let first = self.pool.groups() as u64 + self.dropped_without_gt;
+        for (i, (d, g)) in held.into_iter().enumerate() {
+            self.add_snippet(first + i as u64, d, g, cfg);
+        }
+    }
+
+    fn snippet_metrics(&self, cfg: &DetectionEvalConfig) -> Option<DetectionMetrics> {
+        if self.pool.groups() == 0 || self.gt.as_ref().is_none_or(Vec::is_empty) {
             return None;
         }
-        for (i, (d, g)) in self.snippets.iter().enumerate().skip(self.matched) {
-            let group = EvalGroup {
-                detections: d.clone(),
-                ground_truth: gt_in_grid(&self.gt, g),
-            };
-            // Boxes were validated on arrival; a group that still fails is a bug to see.
-            match match_group(&group, i, cfg) {
-                Ok(m) => self.matches.push(m),
-                Err(e) => tracing::error!(error = %e, "snippet {i} not evaluated"),
-            }
-        }
-        self.matched = self.snippets.len();
-        pool_matches(&self.matches, cfg).ok()
+        self.pool.metrics(cfg).ok()
     }
 
     fn sequence_metrics(&self, cfg: &DetectionEvalConfig) -> Option<DetectionMetrics> {
         let scene = self.scene.as_ref()?;
-        if self.gt.is_empty() {
-            return None;
-        }
-        evaluate_sequence(scene, &self.gt, cfg).ok()
+        let gt = self.gt.as_ref().filter(|g| !g.is_empty())?;
+        evaluate_sequence(scene, gt, cfg).ok()
     }
 }
 
@@ -367,11 +409,9 @@ pub async fn run(ctx: NodeContext, cfg: EvaluatorConfig) -> anyhow::Result<Evalu
                     .into_iter()
                     .map(|(obb, class_id, _)| GroundTruth { obb, class_id })
                     .collect();
-                // The same GT again (a looping replay sends it every pass) keeps the matches.
-                if gt != st.gt {
-                    st.gt = gt;
-                    st.matches.clear();
-                    st.matched = 0;
+                // The same GT again (a looping replay sends it every pass) changes nothing.
+                if st.gt.as_ref() != Some(&gt) {
+                    st.set_gt(gt, &det_cfg);
                 }
             }
             In::Scene(m) => {
@@ -393,7 +433,7 @@ pub async fn run(ctx: NodeContext, cfg: EvaluatorConfig) -> anyhow::Result<Evalu
                 };
                 let (b, bad) = boxes_of(&m);
                 bad.iter().for_each(|r| reject(r));
-                st.snippets.push((detections(b), grid));
+                st.add_snippet(summary.snippets, detections(b), grid, &det_cfg);
                 summary.snippets += 1;
                 if summary.snippets.is_multiple_of(cfg.every.max(1)) {
                     let sm = st.snippet_metrics(&det_cfg);
@@ -440,6 +480,7 @@ pub async fn run(ctx: NodeContext, cfg: EvaluatorConfig) -> anyhow::Result<Evalu
         }
     }
 
+    summary.unevaluated = st.dropped_without_gt + st.pending.len() as u64;
     summary.snippet_metrics = st.snippet_metrics(&det_cfg);
     summary.sequence_metrics = st.sequence_metrics(&det_cfg);
     summary.surface = match (&st.scene_mesh, &st.gt_mesh) {
@@ -456,7 +497,7 @@ pub async fn run(ctx: NodeContext, cfg: EvaluatorConfig) -> anyhow::Result<Evalu
         &summary.snippet_metrics,
         &summary.sequence_metrics,
         &summary.surface,
-        serde_json::json!({ "snippets": summary.snippets }),
+        serde_json::json!({ "snippets": summary.snippets, "unevaluated": summary.unevaluated }),
     );
     if let Some(dir) = &cfg.out_dir {
         summary.files = write_report(
@@ -486,4 +527,105 @@ pub async fn run(ctx: NodeContext, cfg: EvaluatorConfig) -> anyhow::Result<Evalu
         .await?;
     ctx.close().await;
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use egovox_geom::{Obb, Se3};
+    use egovox_metrics::evaluate_detections;
+    use nalgebra::{Translation3, UnitQuaternion, Vector3};
+
+    fn obb(x: f64) -> Obb {
+        Obb {
+            t_world_object: Se3::from_parts(
+                Translation3::new(x, 0.0, 0.5),
+                UnitQuaternion::identity(),
+            ),
+            size: Vector3::new(0.6, 0.5, 1.0),
+        }
+    }
+
+    fn grid() -> VoxelGridSpec {
+        VoxelGridSpec::new(
+            Se3::identity(),
+            [8, 8, 8],
+            Vector3::new(-2.0, -2.0, -2.0),
+            Vector3::new(2.0, 2.0, 2.0),
+        )
+        .unwrap()
+    }
+
+    fn det(x: f64, score: f64) -> Detection {
+        Detection {
+            obb: obb(x),
+            class_id: 1,
+            score,
+        }
+    }
+
+    fn gt(xs: &[f64]) -> Vec<GroundTruth> {
+        xs.iter()
+            .map(|&x| GroundTruth {
+                obb: obb(x),
+                class_id: 1,
+            })
+            .collect()
+    }
+
+    /// The snippets of the tests: the first finds the box at 0, the second misses it and
+    /// detects one at 1 with a higher score.
+    fn snippets() -> Vec<Vec<Detection>> {
+        vec![vec![det(0.0, 0.6)], vec![det(1.0, 0.9), det(0.4, 0.3)]]
+    }
+
+    fn batch(groups: &[(Vec<Detection>, Vec<GroundTruth>)]) -> DetectionMetrics {
+        let groups: Vec<EvalGroup> = groups
+            .iter()
+            .map(|(d, g)| EvalGroup {
+                detections: d.clone(),
+                ground_truth: g.clone(),
+            })
+            .collect();
+        evaluate_detections(&groups, &DetectionEvalConfig::default()).unwrap()
+    }
+
+    #[test]
+    fn snippets_before_gt_wait_for_it_and_later_gt_applies_to_later_snippets() {
+        let cfg = DetectionEvalConfig::default();
+        let mut st = State::default();
+        let s = snippets();
+        st.add_snippet(0, s[0].clone(), grid(), &cfg);
+        assert_eq!(st.snippet_metrics(&cfg), None, "no GT yet");
+        assert_eq!(st.pending.len(), 1);
+        st.set_gt(gt(&[0.0]), &cfg);
+        assert!(st.pending.is_empty());
+        st.add_snippet(1, s[1].clone(), grid(), &cfg);
+        let both_on_first = batch(&[(s[0].clone(), gt(&[0.0])), (s[1].clone(), gt(&[0.0]))]);
+        assert_eq!(st.snippet_metrics(&cfg), Some(both_on_first.clone()));
+
+        // The same GT again changes nothing; another GT is the truth for the snippets after it.
+        let mut again = State::default();
+        again.set_gt(gt(&[0.0]), &cfg);
+        again.add_snippet(0, s[0].clone(), grid(), &cfg);
+        again.set_gt(gt(&[1.0]), &cfg);
+        again.add_snippet(1, s[1].clone(), grid(), &cfg);
+        let each_on_its_own = batch(&[(s[0].clone(), gt(&[0.0])), (s[1].clone(), gt(&[1.0]))]);
+        assert_eq!(again.snippet_metrics(&cfg), Some(each_on_its_own.clone()));
+        assert_ne!(each_on_its_own.map, both_on_first.map);
+    }
+
+    #[test]
+    fn a_stream_without_gt_holds_a_bounded_number_of_snippets() {
+        let cfg = DetectionEvalConfig::default();
+        let mut st = State::default();
+        for i in 0..MAX_SNIPPETS_WITHOUT_GT + 5 {
+            st.add_snippet(i as u64, vec![det(0.0, 0.5)], grid(), &cfg);
+        }
+        assert_eq!(st.pending.len(), MAX_SNIPPETS_WITHOUT_GT);
+        assert_eq!(st.dropped_without_gt, 5);
+        st.set_gt(gt(&[0.0]), &cfg);
+        assert_eq!(st.pool.groups(), MAX_SNIPPETS_WITHOUT_GT);
+        assert_eq!(st.snippet_metrics(&cfg).unwrap().map, Some(1.0));
+    }
 }
