@@ -2,7 +2,9 @@
 //! lifter, detector, occupancy, tracker, fuser, recorder, evaluator) for five minutes in
 //! lockstep. After the warm-up the process's RSS grows less than 5 %, and no message is lost:
 //! every node that subscribes to a topic received everything published on it, and no queue
-//! dropped anything. The report (JSON and PNG) is checked for what a reader relies on.
+//! dropped anything. The report (JSON and PNG) is checked for what a reader relies on. It runs
+//! alone (see `.config/nextest.toml`): the growth it measures is this process's, not the load of
+//! tests beside it.
 
 mod common;
 
@@ -62,15 +64,31 @@ async fn five_minutes_in_lockstep_without_growth_or_loss() {
         samples.len(),
         context()
     );
-    let growth = report["rss"]["growth"]
+    // Growth is the median window peak of RSS, last third after the warm-up against the first
+    // (the report also has the window floors and the same for the live heap, printed on failure).
+    let (rss, heap) = (&report["rss"], &report["heap"]);
+    let growth = rss["growth"]
         .as_f64()
         .unwrap_or_else(|| panic!("no RSS growth measured: {}", context()));
     assert!(
         growth < 0.05,
-        "RSS grew {:.1} % after the warm-up: {}",
+        "RSS grew {:.1} % after the warm-up (peak {} -> {} MB, floor {} -> {} MB; live heap peak {} -> {} MB, floor {} -> {} MB): {}",
         100.0 * growth,
+        rss["peak"]["baseline_mb"],
+        rss["peak"]["end_mb"],
+        rss["floor"]["baseline_mb"],
+        rss["floor"]["end_mb"],
+        heap["peak"]["baseline_mb"],
+        heap["peak"]["end_mb"],
+        heap["floor"]["baseline_mb"],
+        heap["floor"]["end_mb"],
         context()
     );
+    for m in [rss, heap] {
+        for k in ["peak", "floor"] {
+            assert!(m[k]["growth"].as_f64().is_some(), "{k}: {}", context());
+        }
+    }
     assert_eq!(
         report["lost"]["total"],
         0,

@@ -22,7 +22,8 @@ pub use bvh::{ClosestPoint, TriangleBvh, closest_point_on_triangle};
 pub use detection::{
     ClassMetrics, DEFAULT_MAX_DETECTIONS, DEFAULT_PR_IOU, DEFAULT_RECALL_POINTS, Detection,
     DetectionCap, DetectionEvalConfig, DetectionMetrics, EvalGroup, GroundTruth, GroupMatches,
-    MatchPool, PrCurve, evaluate_detections, evaluate_sequence, linspace, match_group, pool_matches,
+    MatchPool, PrCurve, evaluate_detections, evaluate_sequence, linspace, match_group,
+    pool_matches,
 };
 pub use error::MetricsError;
 pub use io::{BoxRecord, PairedGroups, pair_by_time, read_obb_boxes, read_ply_mesh};

@@ -159,11 +159,17 @@ struct Sample {
     /// Highest RSS of the window (read every 100 ms): the working set's high-water mark,
     /// steadier than one reading, which lands anywhere in a snippet's allocate-and-free cycle.
     rss_peak_mb: f64,
+    /// Lowest RSS of the window (same polls): what the process holds between the snippets'
+    /// transient buffers. A leak or a fragmenting allocator raises it; load that makes more
+    /// snippets overlap raises the peak and not this.
+    rss_floor_mb: f64,
     /// Heap bytes allocated and not freed at the sample (the process's own data; RSS minus
     /// this is what the allocator holds, code, stacks and mapped files).
     heap_live_mb: f64,
     /// Highest live heap of the window.
     heap_peak_mb: f64,
+    /// Lowest live heap of the window: the data the process keeps.
+    heap_floor_mb: f64,
     /// Allocation calls in the window, per second.
     allocs_per_s: f64,
     /// CPU time over wall time in the window (1.0 = one core busy).
@@ -200,6 +206,10 @@ struct Sampler {
     peak_rss: u64,
     /// Highest live heap since the last sample.
     peak_heap: u64,
+    /// Lowest RSS since the last sample.
+    floor_rss: u64,
+    /// Lowest live heap since the last sample.
+    floor_heap: u64,
     /// Allocation calls at the last sample.
     allocations: u64,
 }
@@ -219,6 +229,8 @@ impl Sampler {
             last: ReplayStatus::default(),
             peak_rss: 0,
             peak_heap: 0,
+            floor_rss: u64::MAX,
+            floor_heap: u64::MAX,
             allocations: crate::heap::allocations(),
         }
     }
@@ -247,8 +259,11 @@ impl Sampler {
             self.next_s = self.interval_s;
             return false;
         }
-        self.peak_rss = self.peak_rss.max(proc_usage().rss_bytes);
-        self.peak_heap = self.peak_heap.max(crate::heap::live_bytes());
+        let (rss, heap) = (proc_usage().rss_bytes, crate::heap::live_bytes());
+        self.peak_rss = self.peak_rss.max(rss);
+        self.peak_heap = self.peak_heap.max(heap);
+        self.floor_rss = self.floor_rss.min(rss);
+        self.floor_heap = self.floor_heap.min(heap);
         let t = self.started.elapsed().as_secs_f64();
         if t >= self.next_s {
             self.sample(status);
@@ -296,6 +311,10 @@ impl Sampler {
         let heap = crate::heap::live_bytes();
         let heap_peak = self.peak_heap.max(heap);
         self.peak_heap = 0;
+        let rss_floor = self.floor_rss.min(usage.rss_bytes);
+        self.floor_rss = u64::MAX;
+        let heap_floor = self.floor_heap.min(heap);
+        self.floor_heap = u64::MAX;
         let allocations = crate::heap::allocations();
         let allocs_per_s = allocations.saturating_sub(self.allocations) as f64 / wall;
         self.allocations = allocations;
@@ -305,8 +324,10 @@ impl Sampler {
             replayed: status.published,
             rss_mb: usage.rss_bytes as f64 / 1e6,
             rss_peak_mb: peak as f64 / 1e6,
+            rss_floor_mb: rss_floor as f64 / 1e6,
             heap_live_mb: heap as f64 / 1e6,
             heap_peak_mb: heap_peak as f64 / 1e6,
+            heap_floor_mb: heap_floor as f64 / 1e6,
             allocs_per_s,
             cpu_cores,
             threads: usage.threads,
@@ -469,59 +490,69 @@ fn summarize(
     recording: &Path,
 ) -> serde_json::Value {
     let recording = recording.display().to_string();
-    // Growth: the median window peak over the last third of the samples after the warm-up
-    // against that over the first third. A leak raises the later peaks; single bursts and the
-    // allocate-and-free cycle of the snippets move neither median. The sample taken after the
-    // drain (nodes ended, memory freed) is left out.
+    // Growth: the median over the last third of the samples after the warm-up against that over
+    // the first third, of the window peaks (highest of the 100 ms polls) and of the window floors
+    // (lowest). A leak raises both; single bursts and the snippets' allocate-and-free cycle move
+    // neither median. The peak is the working set's high-water mark (what must fit in memory);
+    // the floor is what the process holds between the snippets' transient buffers. Both follow
+    // the machine's load too: a loaded machine keeps more snippets in flight at once. The sample
+    // taken after the drain (nodes ended, memory freed) is left out.
     let running: &[Sample] = match samples.split_last() {
         Some((last, rest)) if last.t_s > args.duration => rest,
         _ => samples,
     };
     let after: Vec<&Sample> = running.iter().filter(|s| s.t_s >= args.warmup).collect();
     let max_rss = samples.iter().map(|s| s.rss_peak_mb).fold(0.0, f64::max);
+    let max_heap = samples.iter().map(|s| s.heap_peak_mb).fold(0.0, f64::max);
     let third = after.len() / 3;
     let (rss, heap) = if third >= 2 {
-        let median = |w: &[&Sample], get: fn(&Sample) -> f64| {
-            let mut v: Vec<f64> = w.iter().map(|s| get(s)).collect();
-            v.sort_by(f64::total_cmp);
-            v[v.len() / 2]
-        };
         let (first, last) = (&after[..third], &after[after.len() - third..]);
-        let (b, e) = (
-            median(first, |s| s.rss_peak_mb),
-            median(last, |s| s.rss_peak_mb),
-        );
-        let (hb, he) = (
-            median(first, |s| s.heap_peak_mb),
-            median(last, |s| s.heap_peak_mb),
-        );
-        (
+        let growth = |get: fn(&Sample) -> f64| {
+            let median = |w: &[&Sample]| {
+                let mut v: Vec<f64> = w.iter().map(|s| get(s)).collect();
+                v.sort_by(f64::total_cmp);
+                v[v.len() / 2]
+            };
+            let (b, e) = (median(first), median(last));
+            json!({ "baseline_mb": b, "end_mb": e, "growth": (e - b) / b.max(1e-9) })
+        };
+        let measure = |floor: serde_json::Value, peak: serde_json::Value, max_mb: f64, of: &str| {
             json!({
-                "baseline_mb": b,
+                "growth": peak["growth"],
+                "floor": floor,
+                "peak": peak,
+                "max_mb": max_mb,
                 "baseline_t_s": [first[0].t_s, first[third - 1].t_s],
-                "end_mb": e,
                 "end_t_s": [last[0].t_s, last[third - 1].t_s],
-                "max_mb": max_rss,
-                "growth": (e - b) / b.max(1e-9),
-                "method": "median window peak of the last third of the samples after the warm-up vs the first third",
-            }),
-            json!({
-                "baseline_mb": hb,
-                "end_mb": he,
-                "growth": (he - hb) / hb.max(1e-9),
-                "method": "as rss, on the live heap bytes (allocated, not freed)",
-            }),
+                "method": format!(
+                    "{of}: median window peak (and floor) of the last third of the samples after \
+                     the warm-up vs the first third; growth is the peak's"
+                ),
+            })
+        };
+        (
+            measure(
+                growth(|s| s.rss_floor_mb),
+                growth(|s| s.rss_peak_mb),
+                max_rss,
+                "resident set",
+            ),
+            measure(
+                growth(|s| s.heap_floor_mb),
+                growth(|s| s.heap_peak_mb),
+                max_heap,
+                "live heap bytes (allocated, not freed)",
+            ),
         )
     } else {
-        (
+        let none = |max_mb: f64| {
             json!({
-                "end_mb": samples.last().map(|e| e.rss_peak_mb),
-                "max_mb": max_rss,
+                "max_mb": max_mb,
                 "growth": null,
                 "note": "fewer than 6 samples after the warm-up: growth not measured",
-            }),
-            json!({ "growth": null }),
-        )
+            })
+        };
+        (none(max_rss), none(max_heap))
     };
     let mut stages = serde_json::Map::new();
     for n in nodes {
@@ -597,32 +628,30 @@ fn print_summary(s: &serde_json::Value) {
         s["passes"],
         s["replayed"]
     );
-    let r = &s["rss"];
-    match r["growth"].as_f64() {
-        Some(g) => println!(
-            "  load average {:.1} (machine) | RSS (median window peak) {:.0} MB in the first third after the warm-up (from {:.0} s) -> {:.0} MB in the last third: {:+.2} %; max {:.0} MB; CPU {:.2} cores on average",
-            f(&s["load1_mean"]),
-            f(&r["baseline_mb"]),
-            f(&r["baseline_t_s"][0]),
-            f(&r["end_mb"]),
-            100.0 * g,
-            f(&r["max_mb"]),
-            f(&s["cpu_cores_mean"])
+    let memory = |name: &str, m: &serde_json::Value| match m["growth"].as_f64() {
+        Some(_) => println!(
+            "  {name}: window floor {:.0} -> {:.0} MB ({:+.2} %), window peak {:.0} -> {:.0} MB ({:+.2} %), first vs last third after the warm-up (from {:.0} s); max {:.0} MB",
+            f(&m["floor"]["baseline_mb"]),
+            f(&m["floor"]["end_mb"]),
+            100.0 * f(&m["floor"]["growth"]),
+            f(&m["peak"]["baseline_mb"]),
+            f(&m["peak"]["end_mb"]),
+            100.0 * f(&m["peak"]["growth"]),
+            f(&m["baseline_t_s"][0]),
+            f(&m["max_mb"]),
         ),
         None => println!(
-            "  RSS {:.0} MB at the end (too few samples after the warm-up to measure growth)",
-            f(&r["end_mb"])
+            "  {name}: max {:.0} MB (too few samples after the warm-up to measure growth)",
+            f(&m["max_mb"])
         ),
-    }
-    let h = &s["heap"];
-    if let Some(g) = h["growth"].as_f64() {
-        println!(
-            "  live heap (median window peak) {:.0} MB -> {:.0} MB: {:+.2} % (RSS minus live heap is what the allocator keeps, code and stacks)",
-            f(&h["baseline_mb"]),
-            f(&h["end_mb"]),
-            100.0 * g
-        );
-    }
+    };
+    memory("RSS", &s["rss"]);
+    memory("live heap", &s["heap"]);
+    println!(
+        "  CPU {:.2} cores on average, machine load average {:.1} (RSS minus live heap is what the allocator keeps, code and stacks)",
+        f(&s["cpu_cores_mean"]),
+        f(&s["load1_mean"])
+    );
     println!(
         "  {:<10} {:>8} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8}",
         "stage", "inputs", "mean ms", "p50 ms", "p99 ms", "max ms", "dropped", "rejected", "ticks"
@@ -715,8 +744,9 @@ fn plot(samples: &[Sample], path: &Path) -> anyhow::Result<()> {
             &rss_chart,
             &[
                 one("peak of the window", &|s| s.rss_peak_mb),
-                one("at the sample", &|s| s.rss_mb),
+                one("floor of the window", &|s| s.rss_floor_mb),
                 one("live heap, peak of the window", &|s| s.heap_peak_mb),
+                one("live heap, floor of the window", &|s| s.heap_floor_mb),
             ],
         ),
         line_chart(
