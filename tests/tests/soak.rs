@@ -26,8 +26,8 @@ async fn five_minutes_in_lockstep_without_growth_or_loss() {
             "5m",
             "--interval",
             "10s",
-            // Lockstep runs a pass every half minute or so: the fuser's grid and the caches fill
-            // during the first passes.
+            // Lockstep runs a pass about every minute here (debug build): the fuser's grid and
+            // the caches fill during the first passes.
             "--warmup",
             "120s",
             "--pace",
@@ -152,4 +152,6 @@ async fn five_minutes_in_lockstep_without_growth_or_loss() {
     for stage in ["lifter", "detector", "occupancy", "tracker", "fuser"] {
         assert!(stdout.contains(stage), "{}", context());
     }
+    // The soak's own summary (memory, CPU, per-stage table), for `--no-capture` runs.
+    println!("{}", tail(&stdout, 4000));
 }
