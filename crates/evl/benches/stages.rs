@@ -231,7 +231,8 @@ fn bench_cpu(snippet: &Snippet, reps: usize) -> Result<()> {
     let EncoderConfig::SmallCnn(enc) = &cfg.encoder else {
         bail!("the cpu config must use the small CNN");
     };
-    let model = CpuEvl::new(&cfg, 0)?;
+    let mut model = CpuEvl::new(&cfg, 0)?;
+    model.set_inference(true);
     let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/evl-cpu.safetensors");
     let source = if weights.exists() {
         model.load(&weights)?;

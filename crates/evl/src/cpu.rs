@@ -25,7 +25,8 @@ use crate::data::{Snippet, Stream, VoxelGrid};
 use crate::lifter::{CameraTw, Lifter, Pose, voxel_centres};
 use crate::net3d::{DecodeConfig, HeadActivation, HeadsOutput, ObbDetections, simple_nms3d};
 use crate::ops::{
-    Conv3dConfig, bilinear_sample_2d, channel_affine, conv3d, upsample_trilinear3d_x2,
+    Conv3dConfig, accumulate_frame_samples, bilinear_sample_2d, channel_affine, conv3d,
+    upsample_trilinear3d_x2,
 };
 use crate::weights::fnv1a64;
 
@@ -598,6 +599,8 @@ pub struct CpuEvl {
     act: HeadActivation,
     decode_cfg: DecodeConfig,
     lifter: Lifter,
+    /// Lift without the autograd graph (see [`CpuEvl::set_inference`]).
+    inference: bool,
 }
 
 impl CpuEvl {
@@ -675,7 +678,16 @@ impl CpuEvl {
             act,
             decode_cfg,
             lifter: Lifter::new(&cfg.lifter),
+            inference: false,
         })
+    }
+
+    /// Inference only (on: what [`CpuEvl::from_files`] gives): the lifting sums each voxel's
+    /// samples as it draws them instead of keeping all `T x C x N` of them for the gradient, the
+    /// same values for a fraction of the time and memory. Off (a new model, for training), the
+    /// lifted volume has gradients back to the image encoder.
+    pub fn set_inference(&mut self, on: bool) {
+        self.inference = on;
     }
 
     /// The parameters (for the optimiser), sorted by key.
@@ -731,8 +743,9 @@ impl CpuEvl {
                 source: candle_core::Error::Msg("no such file".into()),
             });
         }
-        let model = Self::new(&cfg, 0)?;
+        let mut model = Self::new(&cfg, 0)?;
         model.load(weights)?;
+        model.set_inference(true);
         Ok(model)
     }
 
@@ -1036,6 +1049,8 @@ impl CpuEvl {
         let mut sum1: Option<Tensor> = None;
         let mut sum2: Option<Tensor> = None;
         let mut count = vec![0f32; nvox];
+        // Inference: per-voxel sums of the samples and of their squares, voxel-major.
+        let mut sums: Option<(Vec<f32>, Vec<f32>)> = None;
         for (fmap, cams) in feats {
             let (t, c, hf, wf) = fmap.dims4()?;
             if cams.len() != t || ts_world_rig.len() != t {
@@ -1064,6 +1079,23 @@ impl CpuEvl {
                     *n += v;
                 }
             }
+            if self.inference {
+                let hwc: Vec<f32> = fmap
+                    .permute((0, 2, 3, 1))?
+                    .contiguous()?
+                    .flatten_all()?
+                    .to_vec1()?;
+                let (s1, s2) =
+                    sums.get_or_insert_with(|| (vec![0f32; nvox * c], vec![0f32; nvox * c]));
+                if s1.len() != nvox * c {
+                    return Err(CpuEvlError::Input(format!(
+                        "streams with {} and {c} feature channels",
+                        s1.len() / nvox
+                    )));
+                }
+                accumulate_frame_samples(&hwc, [t, c, hf, wf], &coords, &valid, s1, s2)?;
+                continue;
+            }
             let coords = Tensor::from_vec(coords, (t, nvox, 2), &dev)?;
             let valid = Tensor::from_vec(valid, (t, 1, nvox), &dev)?;
             // Invalid samples are 0 (released lifter).
@@ -1084,6 +1116,15 @@ impl CpuEvl {
                     None => s2,
                     Some(acc) => (acc + s2)?,
                 });
+            }
+        }
+        if let Some((s1, s2)) = sums {
+            let c = s1.len() / nvox;
+            let channel_major =
+                |v: Vec<f32>| Tensor::from_vec(v, (nvox, c), &dev)?.t()?.contiguous();
+            sum1 = Some(channel_major(s1)?);
+            if self.cfg.aggregation == Aggregation::MeanStd {
+                sum2 = Some(channel_major(s2)?);
             }
         }
         let sum1 = sum1.ok_or_else(|| CpuEvlError::Input("no streams".into()))?;

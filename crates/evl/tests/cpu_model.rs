@@ -167,6 +167,23 @@ fn forward_shapes_activations_and_decoding() {
     assert_eq!(dets.len(), 1);
     // an untrained model is below the 0.2 threshold everywhere
     assert_eq!(dets[0].num_valid(), 0);
+
+    // The inference lifting (sums drawn sample by sample, no graph) gives the training path's
+    // volume: the same seed builds the same weights, and both streams are summed.
+    let mut inference = CpuEvl::new(&cfg, 1).unwrap();
+    inference.set_inference(true);
+    let lifted = inference
+        .lift_volume(&s.snippet, &s.grid, Default::default())
+        .expect("inference lift");
+    assert_eq!(vec1(&lifted.counts), counts);
+    let (a, b) = (vec1(&lifted.volume), vec1(&out.volume));
+    assert_eq!(a.len(), b.len());
+    let err = a
+        .iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max);
+    assert!(err < 1e-4, "inference lift differs by {err}");
 }
 
 #[test]

@@ -113,6 +113,7 @@ fn eval_snippets(
     }
     net.load(model)
         .with_context(|| format!("loading the weights {}", model.display()))?;
+    net.set_inference(true);
     let mut scenes = egovox_evl::train::TrainingData::open(data)
         .with_context(|| format!("opening the scenes in {}", data.display()))?
         .scenes;

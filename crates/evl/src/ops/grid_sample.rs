@@ -251,6 +251,74 @@ pub fn bilinear_sample_2d(feat: &Tensor, coords: &Tensor) -> Result<Tensor> {
     feat.apply_op2(&coords, BilinearSample)
 }
 
+/// Adds, for each of `N` points, the bilinear samples of a `T,C,H,W` feature map over the `T`
+/// frames and their squares: `sum[n, c] += v` and `sum_sq[n, c] += v * v` for every frame where
+/// `valid[t, n]` is non-zero, `v` being [`bilinear_sample_2d`]'s value at `coords[t, n]` (same
+/// taps, weights and border rule). `feat_hwc` is the map channel-last (`T,H,W,C`), so that a tap
+/// reads its `C` values in one run; `sum` and `sum_sq` are point-major (`N,C`).
+///
+/// The inference path of mean(+std) lifting: it keeps no `T,C,N` samples and builds no graph,
+/// so nothing flows back to the feature map (training samples with [`bilinear_sample_2d`]).
+pub fn accumulate_frame_samples(
+    feat_hwc: &[f32],
+    [t, c, h, w]: [usize; 4],
+    coords: &[f32],
+    valid: &[f32],
+    sum: &mut [f32],
+    sum_sq: &mut [f32],
+) -> Result<()> {
+    let n = valid.len() / t.max(1);
+    let op = "accumulate_frame_samples";
+    if h == 0 || w == 0 || feat_hwc.len() != t * h * w * c {
+        return Err(OpsError::shape(op, "feature map must be T,H,W,C", &[feat_hwc.len()]).into());
+    }
+    if valid.len() != t * n || coords.len() != 2 * t * n {
+        return Err(
+            OpsError::shape(op, format!("coordinates must be {t},N,2"), &[coords.len()]).into(),
+        );
+    }
+    if sum.len() != n * c || sum_sq.len() != n * c {
+        return Err(OpsError::shape(
+            op,
+            format!("sums must be N,{c}"),
+            &[sum.len(), sum_sq.len()],
+        )
+        .into());
+    }
+    const CHUNK: usize = 256;
+    sum.par_chunks_mut(CHUNK * c)
+        .zip(sum_sq.par_chunks_mut(CHUNK * c))
+        .enumerate()
+        .for_each(|(k, (s1, s2))| {
+            let first = k * CHUNK;
+            let mut v = vec![0f32; c];
+            for f in 0..t {
+                let frame = &feat_hwc[f * h * w * c..(f + 1) * h * w * c];
+                for (j, (a1, a2)) in s1.chunks_mut(c).zip(s2.chunks_mut(c)).enumerate() {
+                    let i = f * n + first + j;
+                    if valid[i] == 0.0 {
+                        continue;
+                    }
+                    let tp = taps(coords[2 * i], coords[2 * i + 1], h, w);
+                    v.fill(0.0);
+                    for q in 0..4 {
+                        if let Some(p) = tp.idx[q] {
+                            let wt = tp.wt[q];
+                            for (x, y) in v.iter_mut().zip(&frame[p * c..(p + 1) * c]) {
+                                *x += y * wt;
+                            }
+                        }
+                    }
+                    for ((x1, x2), y) in a1.iter_mut().zip(a2.iter_mut()).zip(&v) {
+                        *x1 += y;
+                        *x2 += y * y;
+                    }
+                }
+            }
+        });
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -326,6 +394,60 @@ mod tests {
             .unwrap();
         let fv: Vec<f32> = feat.flatten_all().unwrap().to_vec1().unwrap();
         assert_eq!(&y[..3], &[fv[3 * 7 + 2], fv[0], fv[4 * 7 + 6]]);
+    }
+
+    #[test]
+    fn accumulated_samples_equal_masked_sums_of_the_samples() {
+        // 3 frames, 5 channels (not a multiple of anything), 600 points: more than two chunks.
+        let (t, ch, h, w, n) = (3, 5, 6, 9, 600);
+        let feat = tensor(&[t, ch, h, w], 61);
+        let c = coords(t, n, h, w, 62);
+        let valid: Vec<f32> = pseudo(t * n, 63)
+            .iter()
+            .map(|v| if *v > -0.4 { 1.0 } else { 0.0 })
+            .collect();
+        assert!(valid.contains(&0.0) && valid.contains(&1.0));
+        let samples: Vec<f32> = bilinear_sample_2d(&feat, &c)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let hwc: Vec<f32> = feat
+            .permute((0, 2, 3, 1))
+            .unwrap()
+            .contiguous()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let cv: Vec<f32> = c.flatten_all().unwrap().to_vec1().unwrap();
+        // Sums start from what was there (they accumulate over streams).
+        let mut sum = vec![1f32; n * ch];
+        let mut sum_sq = vec![2f32; n * ch];
+        accumulate_frame_samples(&hwc, [t, ch, h, w], &cv, &valid, &mut sum, &mut sum_sq).unwrap();
+        for i in 0..n {
+            for k in 0..ch {
+                let (mut s1, mut s2) = (1f64, 2f64);
+                for f in 0..t {
+                    let v = (samples[(f * ch + k) * n + i] * valid[f * n + i]) as f64;
+                    s1 += v;
+                    s2 += v * v;
+                }
+                assert!(
+                    (sum[i * ch + k] as f64 - s1).abs() < 1e-5,
+                    "point {i} channel {k}"
+                );
+                assert!(
+                    (sum_sq[i * ch + k] as f64 - s2).abs() < 1e-5,
+                    "point {i} channel {k}"
+                );
+            }
+        }
+        let err =
+            accumulate_frame_samples(&hwc, [t, ch, h, w], &cv[2..], &valid, &mut sum, &mut sum_sq);
+        assert!(err.is_err());
     }
 
     #[test]
