@@ -269,7 +269,7 @@ pub fn accumulate_frame_samples(
 ) -> Result<()> {
     let n = valid.len() / t.max(1);
     let op = "accumulate_frame_samples";
-    if h == 0 || w == 0 || feat_hwc.len() != t * h * w * c {
+    if h == 0 || w == 0 || c == 0 || feat_hwc.len() != t * h * w * c {
         return Err(OpsError::shape(op, "feature map must be T,H,W,C", &[feat_hwc.len()]).into());
     }
     if valid.len() != t * n || coords.len() != 2 * t * n {
@@ -447,6 +447,9 @@ mod tests {
         }
         let err =
             accumulate_frame_samples(&hwc, [t, ch, h, w], &cv[2..], &valid, &mut sum, &mut sum_sq);
+        assert!(err.is_err());
+        // No channels is an error, not a panic.
+        let err = accumulate_frame_samples(&[], [t, 0, h, w], &cv, &valid, &mut [], &mut []);
         assert!(err.is_err());
     }
 
