@@ -4,8 +4,10 @@
 //! Inputs: snippets of posed, calibrated Aria frames and semi-dense points (`data` builds them from
 //! scene folders; the lifter takes them from any source). Outputs: the lifted feature volume
 //! (`lifter`), dense head outputs and decoded 3D boxes (`net3d`), and training targets (`data`).
-//! `weights` loads rule-generated, safetensors or torch weights strictly; `ops` holds the CPU
-//! custom ops candle lacks, with backward passes. This crate never touches the bus or the clock.
+//! `weights` loads rule-generated, safetensors or torch weights strictly; `released` assembles
+//! the released `lite` / `release` model from the modules; `model` is the one type the nodes
+//! hold (`cpu` or released, chosen by the config file); `ops` holds the CPU custom ops candle
+//! lacks, with backward passes. This crate never touches the bus or the clock.
 
 pub mod config;
 pub mod cpu;
@@ -16,8 +18,10 @@ pub mod fixtures;
 pub mod flops;
 pub mod lifter;
 pub mod live;
+pub mod model;
 pub mod net3d;
 pub mod ops;
+pub mod released;
 pub mod train;
 pub mod vit;
 pub mod weights;

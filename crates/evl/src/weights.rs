@@ -60,6 +60,16 @@ pub enum WeightsError {
         found: Vec<usize>,
         source_name: String,
     },
+    #[error(
+        "dtype mismatch for weight `{key}` of shape {shape:?}: expected {expected:?}, found {found:?} in {source_name}"
+    )]
+    DtypeMismatch {
+        key: String,
+        shape: Vec<usize>,
+        expected: DType,
+        found: DType,
+        source_name: String,
+    },
     #[error("cannot load {path}: {source}")]
     Load {
         path: PathBuf,
@@ -463,8 +473,18 @@ impl WeightStore {
         }
     }
 
+    /// The stored dtype of `key` (the rule's: I64 for `num_batches_tracked`, else F32).
+    pub fn dtype(&self, key: &str) -> Option<DType> {
+        match &self.data {
+            StoreData::Rule(specs) => specs.get(key).map(|s| s.dtype),
+            StoreData::Loaded(ts) => ts.get(key).map(|t| t.dtype()),
+        }
+    }
+
     /// Strict check against the expected entries (torch `strict=True`): the first missing key in
-    /// `expected` order, else the first mis-shaped one, else the first unexpected key (sorted).
+    /// `expected` order, else the first mis-shaped or mis-typed one, else the first unexpected
+    /// key (sorted). A float16 or bfloat16 tensor where float32 is expected is refused rather
+    /// than silently widened.
     pub fn check_against(&self, expected: &[TensorSpec]) -> Result<(), WeightsError> {
         let found = self.shapes();
         for spec in expected {
@@ -484,7 +504,18 @@ impl WeightStore {
                         source_name: self.source_name.clone(),
                     });
                 }
-                Some(_) => {}
+                Some(shape) => {
+                    let dtype = self.dtype(&spec.key).unwrap_or(spec.dtype);
+                    if dtype != spec.dtype {
+                        return Err(WeightsError::DtypeMismatch {
+                            key: spec.key.clone(),
+                            shape: shape.clone(),
+                            expected: spec.dtype,
+                            found: dtype,
+                            source_name: self.source_name.clone(),
+                        });
+                    }
+                }
             }
         }
         let wanted: std::collections::HashSet<&str> =

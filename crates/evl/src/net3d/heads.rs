@@ -173,6 +173,23 @@ impl EvlHeads {
         self.activate(occ, cent, bbox, clas)
     }
 
+    /// Only the occupancy head (what the occupancy node needs); the other outputs are empty.
+    pub fn forward_occupancy(&self, feat: &Tensor) -> Result<HeadsOutput, Net3dError> {
+        let occ_logits = self.occ_head.forward(&feat.detach())?;
+        let (dtype, dev) = (occ_logits.dtype(), occ_logits.device().clone());
+        let empty = || Tensor::zeros(0, dtype, &dev);
+        Ok(HeadsOutput {
+            occ_pr: candle_nn::ops::sigmoid(&occ_logits)?,
+            occ_logits,
+            cent_logits: empty()?,
+            bbox_logits: empty()?,
+            clas_logits: empty()?,
+            cent_pr: empty()?,
+            bbox_pr: empty()?,
+            clas_pr: empty()?,
+        })
+    }
+
     /// Runs the four heads layer by layer, differentiable w.r.t. the input and the weights.
     pub fn forward_differentiable(&self, feat: &Tensor) -> Result<HeadsOutput, Net3dError> {
         let occ_logits = self.occ_head.forward(feat)?;
