@@ -1009,12 +1009,25 @@ impl CpuEvl {
     /// The released post-processing: heat-map NMS of the centerness, then threshold + top-k
     /// boxes in the voxel frame. Returns the NMS'd centerness and the detections.
     pub fn decode(&self, heads: &HeadsOutput) -> Result<(Tensor, Vec<ObbDetections>), CpuEvlError> {
-        let nms = simple_nms3d(&heads.cent_pr.detach(), self.decode_cfg.nms_radius)?;
+        self.decode_at(heads, None)
+    }
+
+    /// [`Self::decode`] with another detection threshold than the config's (when given).
+    pub fn decode_at(
+        &self,
+        heads: &HeadsOutput,
+        det_thresh: Option<f32>,
+    ) -> Result<(Tensor, Vec<ObbDetections>), CpuEvlError> {
+        let mut dc = self.decode_cfg;
+        if let Some(t) = det_thresh {
+            dc.det_thresh = t;
+        }
+        let nms = simple_nms3d(&heads.cent_pr.detach(), dc.nms_radius)?;
         let obbs = crate::net3d::voxel_to_obbs(
             &nms,
             &heads.bbox_pr.detach(),
             &heads.clas_pr.detach(),
-            &self.decode_cfg,
+            &dc,
         )?;
         Ok((nms, obbs))
     }

@@ -87,7 +87,9 @@ fn file_err(path: &Path, what: impl Into<String>) -> ModelError {
 pub fn sniff_format(path: &Path) -> Result<WeightFormat, ModelError> {
     let mut f = std::fs::File::open(path).map_err(|e| file_err(path, e.to_string()))?;
     let mut head = [0u8; 9];
-    let n = f.read(&mut head).map_err(|e| file_err(path, e.to_string()))?;
+    let n = f
+        .read(&mut head)
+        .map_err(|e| file_err(path, e.to_string()))?;
     if n >= 4 && head[..4] == *b"PK\x03\x04" {
         return Ok(WeightFormat::Torch);
     }
@@ -155,21 +157,26 @@ impl ModelFiles {
     }
 }
 
-/// The tensors of the weights file and, when given, the backbone file's under the ViT prefix.
-/// An entry of the checkpoint wins over the backbone file's (as in the reference, where the
-/// checkpoint is loaded after the pretrained ViT).
+/// Adds the DINOv2 weights of a backbone file (keys with or without the ViT prefix) to a
+/// checkpoint's tensors. An entry of the checkpoint wins over the backbone file's (as in the
+/// reference, where the checkpoint is loaded after the pretrained ViT).
+pub fn merge_backbone(tensors: &mut HashMap<String, Tensor>, vit: HashMap<String, Tensor>) {
+    for (k, t) in vit {
+        let key = if k.starts_with(VIT_PREFIX) {
+            k
+        } else {
+            format!("{VIT_PREFIX}.{k}")
+        };
+        tensors.entry(key).or_insert(t);
+    }
+}
+
+/// The tensors of the weights file and, when given, the backbone file's.
 fn released_tensors(files: &ModelFiles) -> Result<HashMap<String, Tensor>, ModelError> {
     let (_, mut tensors) = read_tensors(&files.weights, Some("state_dict"))?;
     if let Some(bb) = &files.backbone {
         let (_, vit) = read_tensors(bb, None)?;
-        for (k, t) in vit {
-            let key = if k.starts_with(VIT_PREFIX) {
-                k
-            } else {
-                format!("{VIT_PREFIX}.{k}")
-            };
-            tensors.entry(key).or_insert(t);
-        }
+        merge_backbone(&mut tensors, vit);
     }
     Ok(tensors)
 }
@@ -238,7 +245,10 @@ pub fn match_variants(shapes: &BTreeMap<String, Vec<usize>>) -> Vec<VariantMatch
                 .count();
             let known: std::collections::HashSet<&str> =
                 spec.iter().map(|s| s.key.as_str()).collect();
-            let extra = shapes.keys().filter(|k| !known.contains(k.as_str())).count();
+            let extra = shapes
+                .keys()
+                .filter(|k| !known.contains(k.as_str()))
+                .count();
             Some(VariantMatch {
                 variant: name.to_string(),
                 matching,
@@ -312,22 +322,26 @@ impl EvlModel {
                 Ok(EvlModel::Cpu(model))
             }
             EncoderConfig::Dinov2(_) => {
-                let tensors = released_tensors(files)?;
-                let hint = looks_like(&tensors);
-                let store = WeightStore::from_tensors(
-                    tensors,
-                    files.weights.display().to_string(),
-                    &Device::Cpu,
-                );
-                match ReleasedEvl::load(cfg, &store) {
-                    Ok(m) => Ok(EvlModel::Released(Box::new(m))),
-                    Err(ReleasedError::Weights(source)) => Err(ModelError::Weights {
-                        source,
-                        looks_like: hint,
-                    }),
-                    Err(e) => Err(e.into()),
-                }
+                Self::released_from_tensors(cfg, released_tensors(files)?, &files.weights)
             }
+        }
+    }
+
+    /// The released model of `cfg` from tensors already read (`source` names them in errors).
+    pub fn released_from_tensors(
+        cfg: &EvlConfig,
+        tensors: HashMap<String, Tensor>,
+        source: &Path,
+    ) -> Result<Self, ModelError> {
+        let hint = looks_like(&tensors);
+        let store = WeightStore::from_tensors(tensors, source.display().to_string(), &Device::Cpu);
+        match ReleasedEvl::load(cfg, &store) {
+            Ok(m) => Ok(EvlModel::Released(Box::new(m))),
+            Err(ReleasedError::Weights(source)) => Err(ModelError::Weights {
+                source,
+                looks_like: hint,
+            }),
+            Err(e) => Err(e.into()),
         }
     }
 
@@ -400,9 +414,19 @@ impl EvlModel {
 
     /// Heat-map NMS and top-k boxes in the voxel frame.
     pub fn decode(&self, heads: &HeadsOutput) -> Result<(Tensor, Vec<ObbDetections>), ModelError> {
+        self.decode_at(heads, None)
+    }
+
+    /// [`Self::decode`] at another detection threshold than the config's (when given), so that
+    /// nodes sharing one model can each keep their own.
+    pub fn decode_at(
+        &self,
+        heads: &HeadsOutput,
+        det_thresh: Option<f32>,
+    ) -> Result<(Tensor, Vec<ObbDetections>), ModelError> {
         Ok(match self {
-            EvlModel::Cpu(m) => m.decode(heads)?,
-            EvlModel::Released(m) => m.decode(heads)?,
+            EvlModel::Cpu(m) => m.decode_at(heads, det_thresh)?,
+            EvlModel::Released(m) => m.decode_at(heads, det_thresh)?,
         })
     }
 }
@@ -431,13 +455,12 @@ impl std::fmt::Display for WeightsReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(f, "file:       {}", self.path.display())?;
         writeln!(f, "format:     {}", self.format)?;
-        let dtypes: Vec<String> = self.dtypes.iter().map(|(d, n)| format!("{n} {d}")).collect();
-        writeln!(
-            f,
-            "tensors:    {} ({})",
-            self.tensors,
-            dtypes.join(", ")
-        )?;
+        let dtypes: Vec<String> = self
+            .dtypes
+            .iter()
+            .map(|(d, n)| format!("{n} {d}"))
+            .collect();
+        writeln!(f, "tensors:    {} ({})", self.tensors, dtypes.join(", "))?;
         writeln!(f, "parameters: {} scalars", self.parameters)?;
         writeln!(
             f,
@@ -503,7 +526,9 @@ pub fn inspect(
         };
         (
             c.to_path_buf(),
-            EvlModel::load(&files).map(|_| ()).map_err(|e| e.to_string()),
+            EvlModel::load(&files)
+                .map(|_| ())
+                .map_err(|e| e.to_string()),
         )
     });
     Ok(WeightsReport {
@@ -532,12 +557,11 @@ pub fn write_rule_weights(cfg: &EvlConfig, out: &Path) -> Result<usize, ModelErr
     }
     let mut tensors = HashMap::with_capacity(spec.len());
     for s in &spec {
-        let t = rule_tensor(&s.key, &s.shape, &Device::Cpu).map_err(|source| {
-            ModelError::Weights {
+        let t =
+            rule_tensor(&s.key, &s.shape, &Device::Cpu).map_err(|source| ModelError::Weights {
                 source,
                 looks_like: None,
-            }
-        })?;
+            })?;
         tensors.insert(s.key.clone(), t);
     }
     candle_core::safetensors::save(&tensors, out)

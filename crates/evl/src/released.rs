@@ -23,7 +23,7 @@ use crate::data::{Snippet, Stream, VoxelGrid};
 use crate::dpt::Dpt;
 use crate::lifter::{CameraTw, Lifter, LifterInput, Pose};
 use crate::net3d::{
-    Evl3d, HeadsOutput, Net3dConfig, NeckOutput, ObbDetections, simple_nms3d, voxel_to_obbs,
+    Evl3d, HeadsOutput, NeckOutput, Net3dConfig, ObbDetections, simple_nms3d, voxel_to_obbs,
 };
 use crate::vit::DinoV2;
 use crate::weights::{TensorSpec, WeightStore};
@@ -398,9 +398,21 @@ impl ReleasedEvl {
         &self,
         heads: &HeadsOutput,
     ) -> Result<(Tensor, Vec<ObbDetections>), ReleasedError> {
-        let d = &self.net.cfg.decode;
+        self.decode_at(heads, None)
+    }
+
+    /// [`Self::decode`] with another detection threshold than the config's (when given).
+    pub fn decode_at(
+        &self,
+        heads: &HeadsOutput,
+        det_thresh: Option<f32>,
+    ) -> Result<(Tensor, Vec<ObbDetections>), ReleasedError> {
+        let mut d = self.net.cfg.decode;
+        if let Some(t) = det_thresh {
+            d.det_thresh = t;
+        }
         let nms = simple_nms3d(&heads.cent_pr, d.nms_radius)?;
-        let obbs = voxel_to_obbs(&nms, &heads.bbox_pr, &heads.clas_pr, d)?;
+        let obbs = voxel_to_obbs(&nms, &heads.bbox_pr, &heads.clas_pr, &d)?;
         Ok((nms, obbs))
     }
 }

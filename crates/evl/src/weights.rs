@@ -481,42 +481,41 @@ impl WeightStore {
         }
     }
 
-    /// Strict check against the expected entries (torch `strict=True`): the first missing key in
-    /// `expected` order, else the first mis-shaped or mis-typed one, else the first unexpected
-    /// key (sorted). A float16 or bfloat16 tensor where float32 is expected is refused rather
-    /// than silently widened.
+    /// Strict check against the expected entries (torch `strict=True`): the first mis-shaped
+    /// or mis-typed entry in `expected` order (what tells a checkpoint of another variant
+    /// apart), else the first missing one, else the first unexpected key (sorted). A float16 or
+    /// bfloat16 tensor where float32 is expected is refused rather than silently widened.
     pub fn check_against(&self, expected: &[TensorSpec]) -> Result<(), WeightsError> {
         let found = self.shapes();
         for spec in expected {
-            match found.get(&spec.key) {
-                None => {
-                    return Err(WeightsError::Missing {
-                        key: spec.key.clone(),
-                        expected: spec.shape.clone(),
-                        source_name: self.source_name.clone(),
-                    });
-                }
-                Some(shape) if *shape != spec.shape => {
-                    return Err(WeightsError::ShapeMismatch {
-                        key: spec.key.clone(),
-                        expected: spec.shape.clone(),
-                        found: shape.clone(),
-                        source_name: self.source_name.clone(),
-                    });
-                }
-                Some(shape) => {
-                    let dtype = self.dtype(&spec.key).unwrap_or(spec.dtype);
-                    if dtype != spec.dtype {
-                        return Err(WeightsError::DtypeMismatch {
-                            key: spec.key.clone(),
-                            shape: shape.clone(),
-                            expected: spec.dtype,
-                            found: dtype,
-                            source_name: self.source_name.clone(),
-                        });
-                    }
-                }
+            let Some(shape) = found.get(&spec.key) else {
+                continue;
+            };
+            if *shape != spec.shape {
+                return Err(WeightsError::ShapeMismatch {
+                    key: spec.key.clone(),
+                    expected: spec.shape.clone(),
+                    found: shape.clone(),
+                    source_name: self.source_name.clone(),
+                });
             }
+            let dtype = self.dtype(&spec.key).unwrap_or(spec.dtype);
+            if dtype != spec.dtype {
+                return Err(WeightsError::DtypeMismatch {
+                    key: spec.key.clone(),
+                    shape: shape.clone(),
+                    expected: spec.dtype,
+                    found: dtype,
+                    source_name: self.source_name.clone(),
+                });
+            }
+        }
+        if let Some(spec) = expected.iter().find(|s| !found.contains_key(&s.key)) {
+            return Err(WeightsError::Missing {
+                key: spec.key.clone(),
+                expected: spec.shape.clone(),
+                source_name: self.source_name.clone(),
+            });
         }
         let wanted: std::collections::HashSet<&str> =
             expected.iter().map(|s| s.key.as_str()).collect();

@@ -265,9 +265,15 @@ fn check_boxes(set: &FixtureSet, out: &ReleasedForward) {
         worst[2],
         worst[3]
     );
-    assert!(at_cut_missing <= near_ties(fx).max(1), "{s}: {at_cut_missing} boxes missing");
+    assert!(
+        at_cut_missing <= near_ties(fx).max(1),
+        "{s}: {at_cut_missing} boxes missing"
+    );
     // 1e-4 x abs-max: centres span the 4 m grid, sizes up to 6 m, yaw up to 1.6 rad
-    assert!(worst[0] <= 4e-4 && worst[3] <= 4e-4, "{s}: centres {worst:?}");
+    assert!(
+        worst[0] <= 4e-4 && worst[3] <= 4e-4,
+        "{s}: centres {worst:?}"
+    );
     assert!(worst[1] <= 6e-4, "{s}: sizes {worst:?}");
     assert!(worst[2] <= 1.6e-4, "{s}: yaw {worst:?}");
 }

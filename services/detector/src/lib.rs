@@ -13,17 +13,23 @@ use std::sync::Arc;
 use anyhow::Context;
 use candle_core::{Device, Tensor};
 use egovox_bus::{Input, NodeContext};
-use egovox_evl::cpu::{CpuEvl, HeadSet};
+use egovox_evl::cpu::HeadSet;
 use egovox_evl::live::{voxel_grid, world_boxes};
+use egovox_evl::model::{EvlModel, ModelFiles};
 use egovox_geom::VoxelGridSpec;
 use egovox_proto::{taxonomy, topics, v1};
 use egovox_recording::volume::decode_volume_f32;
 
 /// Detector node options (one to one with `egovox node detector` flags).
-#[derive(Debug, Clone)]
+#[derive(Clone)]
 pub struct DetectorNodeConfig {
     pub model_config: PathBuf,
     pub weights: PathBuf,
+    /// DINOv2 weights for a released checkpoint without them.
+    pub backbone_weights: Option<PathBuf>,
+    /// The model already loaded in this process (shared by the model nodes of `egovox run` and
+    /// `demo`); when absent the node loads its own from the files above.
+    pub preloaded: Option<Arc<EvlModel>>,
     /// Detection threshold on the NMS'd centerness (None: the model config's).
     pub det_thresh: Option<f32>,
     /// The node whose relayed clock paces this one (the lifter).
@@ -33,10 +39,21 @@ pub struct DetectorNodeConfig {
 }
 
 impl DetectorNodeConfig {
+    /// The model's files.
+    pub fn files(&self) -> ModelFiles {
+        ModelFiles {
+            config: self.model_config.clone(),
+            weights: self.weights.clone(),
+            backbone: self.backbone_weights.clone(),
+        }
+    }
+
     pub fn new(model_config: PathBuf, weights: PathBuf) -> Self {
         Self {
             model_config,
             weights,
+            backbone_weights: None,
+            preloaded: None,
             det_thresh: None,
             upstream: Some("lifter".into()),
             stop_on_eos: false,
@@ -59,16 +76,18 @@ pub struct DetectorSummary {
 /// The `(1, C, D, H, W)` tensor and grid of a lifted volume, checked against the model.
 pub fn volume_input(
     vol: &v1::Volume,
-    model: &CpuEvl,
+    model: &EvlModel,
 ) -> Result<(Tensor, egovox_evl::data::VoxelGrid), String> {
     let g = vol.grid.as_ref().ok_or("volume without grid")?;
     let spec = VoxelGridSpec::try_from(g).map_err(|e| e.to_string())?;
     let grid = voxel_grid(&spec);
     let want_c = model.volume_channels();
-    if vol.channels as usize != want_c || grid.dims_dhw != model.cfg.lifter.voxel_size_dhw {
+    if vol.channels as usize != want_c || grid.dims_dhw != model.cfg().lifter.voxel_size_dhw {
         return Err(format!(
             "volume of {} channels on a {:?} grid, the model takes {want_c} on {:?}",
-            vol.channels, grid.dims_dhw, model.cfg.lifter.voxel_size_dhw
+            vol.channels,
+            grid.dims_dhw,
+            model.cfg().lifter.voxel_size_dhw
         ));
     }
     let values = decode_volume_f32(vol).map_err(|e| e.to_string())?;
@@ -80,12 +99,11 @@ pub fn volume_input(
 
 /// Runs the detector until shutdown (or the end of the stream with `stop_on_eos`).
 pub async fn run(ctx: NodeContext, cfg: DetectorNodeConfig) -> anyhow::Result<DetectorSummary> {
-    let mut model =
-        CpuEvl::from_files(&cfg.model_config, &cfg.weights).context("loading the EVL model")?;
-    if let Some(t) = cfg.det_thresh {
-        model.set_det_thresh(t);
-    }
-    let model = Arc::new(model);
+    let model = match &cfg.preloaded {
+        Some(m) => m.clone(),
+        None => Arc::new(EvlModel::load(&cfg.files()).context("loading the EVL model")?),
+    };
+    let det_thresh = cfg.det_thresh;
     let publisher = ctx.publisher::<v1::Boxes>(topics::PRED_OBBS).await?;
     let mut inbox = ctx
         .inbox_following::<v1::Volume>(cfg.upstream.as_deref())
@@ -114,7 +132,7 @@ pub async fn run(ctx: NodeContext, cfg: DetectorNodeConfig) -> anyhow::Result<De
         let t0 = std::time::Instant::now();
         let result = tokio::task::spawn_blocking(move || {
             let (heads, _, _) = m.forward_volume(&input, HeadSet::Detection)?;
-            let (_, dets) = m.decode(&heads)?;
+            let (_, dets) = m.decode_at(&heads, det_thresh)?;
             anyhow::Ok(dets)
         })
         .await

@@ -69,6 +69,11 @@ pub enum Command {
     Import(crate::import_cmd::ImportArgs),
     /// Export a channel of a recording to a file format of the reference tools.
     Export(crate::import_cmd::ExportArgs),
+    /// EVL weights files: inspect one, or write a full-size checkpoint from the weight rule.
+    Model {
+        #[command(subcommand)]
+        cmd: crate::model_cmd::ModelCommand,
+    },
     /// Simulate ASE-like egocentric scenes with ground truth (one seed, or a train/val split).
     Sim(crate::sim_cmd::SimArgs),
     /// Measure the foundation: replay drift, recorder throughput, bus throughput and latency.
@@ -110,9 +115,14 @@ pub struct ModelArgs {
     /// Model config (default crates/evl/configs/cpu.json).
     #[arg(long)]
     pub model_config: Option<PathBuf>,
-    /// Model weights, safetensors (default models/evl-cpu.safetensors).
+    /// Model weights: safetensors or efm3d's torch checkpoint (`model_lite.pth`,
+    /// `model_release.pth`) as released (default models/evl-cpu.safetensors).
     #[arg(long)]
     pub weights: Option<PathBuf>,
+    /// DINOv2 ViT-B/14 weights (reference layout, e.g. `dinov2_vitb14_reg4_pretrain.pth`) for a
+    /// lite/release checkpoint that does not hold them.
+    #[arg(long)]
+    pub backbone_weights: Option<PathBuf>,
 }
 
 /// `rel` under the working directory when it exists there, else under the source tree.
@@ -136,6 +146,14 @@ impl ModelArgs {
         self.weights
             .clone()
             .unwrap_or_else(|| shipped("models/evl-cpu.safetensors"))
+    }
+    /// The config, weights and backbone files.
+    pub fn files(&self) -> egovox_evl::model::ModelFiles {
+        egovox_evl::model::ModelFiles {
+            config: self.config_path(),
+            weights: self.weights_path(),
+            backbone: self.backbone_weights.clone(),
+        }
     }
 }
 

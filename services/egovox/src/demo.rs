@@ -127,21 +127,35 @@ pub async fn run_graph(
         );
     }
     let (model_config, weights) = (args.model.config_path(), args.model.weights_path());
-    if with_model {
-        // Fail before anything starts: a missing or mismatched weight file names the first bad key.
-        egovox_evl::cpu::CpuEvl::from_files(&model_config, &weights).with_context(|| {
+    // Loaded once, before anything starts (a missing or mismatched weight file names the first
+    // bad key), and shared by the three model nodes.
+    let model = if with_model {
+        let files = args.model.files();
+        let t0 = std::time::Instant::now();
+        let m = egovox_evl::model::EvlModel::load(&files).with_context(|| {
             format!(
                 "model {} with {}",
                 model_config.display(),
                 weights.display()
             )
         })?;
-    }
+        println!(
+            "model: `{}` ({:.1} M parameters) from {} in {:.1} s",
+            m.variant(),
+            m.num_parameters() as f64 / 1e6,
+            weights.display(),
+            t0.elapsed().as_secs_f64()
+        );
+        Some(std::sync::Arc::new(m))
+    } else {
+        None
+    };
     let mut model_nodes = Vec::new();
     let mut tracker = None;
     if with_model {
         let ctx = NodeContext::new(&bus, "lifter", args.pace, shutdown.clone()).await?;
         let mut cfg = egovox_lifter::LifterNodeConfig::new(model_config.clone(), weights.clone());
+        cfg.preloaded = model.clone();
         cfg.stride_ns = (args.stride * 1e9).round() as i64;
         cfg.ablation = egovox_evl::cpu::InputAblation {
             no_points: args.no_points,
@@ -162,6 +176,7 @@ pub async fn run_graph(
         let ctx = NodeContext::new(&bus, "detector", args.pace, shutdown.clone()).await?;
         let mut cfg =
             egovox_detector::DetectorNodeConfig::new(model_config.clone(), weights.clone());
+        cfg.preloaded = model.clone();
         cfg.stop_on_eos = true;
         model_nodes.push(tokio::spawn(async move {
             let s = egovox_detector::run(ctx, cfg).await?;
@@ -188,6 +203,7 @@ pub async fn run_graph(
             let ctx = NodeContext::new(&bus, "occupancy", args.pace, shutdown.clone()).await?;
             let mut cfg =
                 egovox_occupancy::OccupancyNodeConfig::new(model_config.clone(), weights.clone());
+            cfg.preloaded = model.clone();
             cfg.stop_on_eos = true;
             model_nodes.push(tokio::spawn(async move {
                 let s = egovox_occupancy::run(ctx, cfg).await?;
@@ -287,6 +303,13 @@ pub async fn run_graph(
         pace: args.pace,
         looping: opts.looping,
         wait_for: sinks,
+        // A lockstep stall is an error after this long without progress from the sinks. The
+        // released variants spend tens of seconds per snippet on a CPU (docs/BENCHMARKS.md), so
+        // their snippets get ten minutes; the cpu model's the replayer's default.
+        timeout_s: match model.as_deref() {
+            Some(egovox_evl::model::EvlModel::Released(_)) => 600.0,
+            _ => ReplayerConfig::default().timeout_s,
+        },
         ..Default::default()
     };
     let ctx = NodeContext::new(&bus, "replayer", args.pace, shutdown.clone()).await?;

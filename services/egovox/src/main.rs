@@ -10,6 +10,7 @@ mod demo;
 mod eval_cmd;
 mod heap;
 mod import_cmd;
+mod model_cmd;
 mod sim_cmd;
 mod soak;
 mod train_cmd;
@@ -127,6 +128,7 @@ async fn dispatch(cmd: Command) -> anyhow::Result<()> {
         Command::Train(a) => blocking(move || train_cmd::run(a)).await,
         Command::Import(a) => blocking(move || import_cmd::run(a)).await,
         Command::Export(a) => blocking(move || import_cmd::run_export(a)).await,
+        Command::Model { cmd } => blocking(move || model_cmd::run(cmd)).await,
         Command::Sim(a) => blocking(move || sim_cmd::run(a)).await,
         Command::Control { op, bus } => {
             let bus = Bus::open(&bus.to_config()).await?;
@@ -219,6 +221,7 @@ async fn run_node(node: NodeCommand) -> anyhow::Result<()> {
             if !(a.stride.is_finite() && a.stride > 0.0) {
                 anyhow::bail!("--stride must be positive seconds, got {}", a.stride);
             }
+            cfg.backbone_weights = a.model.backbone_weights.clone();
             cfg.stride_ns = (a.stride * 1e9).round() as i64;
             cfg.t_frames = a.frames;
             cfg.compress = a.compress;
@@ -247,6 +250,7 @@ async fn run_node(node: NodeCommand) -> anyhow::Result<()> {
                 a.model.config_path(),
                 a.model.weights_path(),
             );
+            cfg.backbone_weights = a.model.backbone_weights.clone();
             cfg.det_thresh = a.det_thresh;
             cfg.upstream = Some(a.follow.clone());
             cfg.stop_on_eos = a.stop_on_eos;
@@ -269,6 +273,7 @@ async fn run_node(node: NodeCommand) -> anyhow::Result<()> {
                 a.model.config_path(),
                 a.model.weights_path(),
             );
+            cfg.backbone_weights = a.model.backbone_weights.clone();
             cfg.upstream = Some(a.follow.clone());
             cfg.stop_on_eos = a.stop_on_eos;
             let s = egovox_occupancy::run(ctx, cfg)

@@ -13,18 +13,24 @@ use std::sync::Arc;
 
 use anyhow::Context;
 use egovox_bus::{Input, NodeContext};
-use egovox_evl::cpu::{CpuEvl, InputAblation};
+use egovox_evl::cpu::InputAblation;
 use egovox_evl::data::{Stream, VoxelGrid};
 use egovox_evl::live::{SnippetWindow, WindowConfig, decode_frame, grid_spec};
+use egovox_evl::model::{EvlModel, ModelFiles};
 use egovox_proto::{topics, v1};
 use egovox_recording::volume::encode_volume_f32;
 
 /// Lifter node options (one to one with `egovox node lifter` flags).
-#[derive(Debug, Clone)]
+#[derive(Clone)]
 pub struct LifterNodeConfig {
-    /// Model config (JSON) and weights (safetensors).
+    /// Model config (JSON) and weights (safetensors or efm3d's torch checkpoint).
     pub model_config: PathBuf,
     pub weights: PathBuf,
+    /// DINOv2 weights for a released checkpoint without them.
+    pub backbone_weights: Option<PathBuf>,
+    /// The model already loaded in this process (shared by the model nodes of `egovox run` and
+    /// `demo`); when absent the node loads its own from the files above.
+    pub preloaded: Option<Arc<EvlModel>>,
     /// RGB capture time between two lifted volumes (cpu: 0.5 s; the reference: 0.1 s).
     pub stride_ns: i64,
     /// Frames per snippet (EFM3D: 10).
@@ -42,6 +48,8 @@ impl LifterNodeConfig {
         Self {
             model_config,
             weights,
+            backbone_weights: None,
+            preloaded: None,
             stride_ns: 500_000_000,
             t_frames: 10,
             ablation: InputAblation::default(),
@@ -77,9 +85,15 @@ fn stream_of(name: &str) -> Option<Stream> {
 
 /// Runs the lifter until shutdown (or the end of the stream with `stop_on_eos`).
 pub async fn run(ctx: NodeContext, cfg: LifterNodeConfig) -> anyhow::Result<LifterSummary> {
-    let model = Arc::new(
-        CpuEvl::from_files(&cfg.model_config, &cfg.weights).context("loading the EVL model")?,
-    );
+    let files = ModelFiles {
+        config: cfg.model_config.clone(),
+        weights: cfg.weights.clone(),
+        backbone: cfg.backbone_weights.clone(),
+    };
+    let model = match &cfg.preloaded {
+        Some(m) => m.clone(),
+        None => Arc::new(EvlModel::load(&files).context("loading the EVL model")?),
+    };
     let streams = model.streams();
     let mut window = SnippetWindow::new(WindowConfig::new(streams.clone(), cfg.t_frames))
         .context("snippet window")?;
@@ -185,7 +199,7 @@ pub async fn run(ctx: NodeContext, cfg: LifterNodeConfig) -> anyhow::Result<Lift
                 let m = model.clone();
                 let ablation = cfg.ablation;
                 let lifted = tokio::task::spawn_blocking(move || {
-                    let grid = VoxelGrid::for_snippet(&snippet, &m.cfg.lifter)?;
+                    let grid = VoxelGrid::for_snippet(&snippet, &m.cfg().lifter)?;
                     let out = m.lift_volume(&snippet, &grid, ablation)?;
                     anyhow::Ok((snippet.times_ns, grid, out))
                 })

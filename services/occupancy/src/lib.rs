@@ -11,15 +11,21 @@ use std::sync::Arc;
 use anyhow::Context;
 use egovox_bus::{Input, NodeContext};
 use egovox_detector::volume_input;
-use egovox_evl::cpu::{CpuEvl, HeadSet};
+use egovox_evl::cpu::HeadSet;
+use egovox_evl::model::{EvlModel, ModelFiles};
 use egovox_proto::{topics, v1};
 use egovox_recording::volume::encode_volume_f32;
 
 /// Occupancy node options (one to one with `egovox node occupancy` flags).
-#[derive(Debug, Clone)]
+#[derive(Clone)]
 pub struct OccupancyNodeConfig {
     pub model_config: PathBuf,
     pub weights: PathBuf,
+    /// DINOv2 weights for a released checkpoint without them.
+    pub backbone_weights: Option<PathBuf>,
+    /// The model already loaded in this process (shared by the model nodes of `egovox run` and
+    /// `demo`); when absent the node loads its own from the files above.
+    pub preloaded: Option<Arc<EvlModel>>,
     /// The node whose relayed clock paces this one (the lifter).
     pub upstream: Option<String>,
     /// Return at the end of the replayed stream.
@@ -27,10 +33,21 @@ pub struct OccupancyNodeConfig {
 }
 
 impl OccupancyNodeConfig {
+    /// The model's files.
+    pub fn files(&self) -> ModelFiles {
+        ModelFiles {
+            config: self.model_config.clone(),
+            weights: self.weights.clone(),
+            backbone: self.backbone_weights.clone(),
+        }
+    }
+
     pub fn new(model_config: PathBuf, weights: PathBuf) -> Self {
         Self {
             model_config,
             weights,
+            backbone_weights: None,
+            preloaded: None,
             upstream: Some("lifter".into()),
             stop_on_eos: false,
         }
@@ -48,9 +65,10 @@ pub struct OccupancySummary {
 
 /// Runs the occupancy node until shutdown (or the end of the stream with `stop_on_eos`).
 pub async fn run(ctx: NodeContext, cfg: OccupancyNodeConfig) -> anyhow::Result<OccupancySummary> {
-    let model = Arc::new(
-        CpuEvl::from_files(&cfg.model_config, &cfg.weights).context("loading the EVL model")?,
-    );
+    let model = match &cfg.preloaded {
+        Some(m) => m.clone(),
+        None => Arc::new(EvlModel::load(&cfg.files()).context("loading the EVL model")?),
+    };
     let publisher = ctx.publisher::<v1::Volume>(topics::PRED_OCCUPANCY).await?;
     let mut inbox = ctx
         .inbox_following::<v1::Volume>(cfg.upstream.as_deref())
