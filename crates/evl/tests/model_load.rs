@@ -79,7 +79,8 @@ fn released_checkpoint_loads_and_backbone_file_completes_it() {
         .unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(m.variant(), "lite");
     assert_eq!(m.volume_channels(), 34);
-XX
+    // efm3d's manifest: 111,138,662 parameters and 4,431 buffer values, 15 of them the int64
+    // BatchNorm counters
     assert_eq!(m.num_parameters(), 111_138_662 + 4_431 - 15);
 
     // A checkpoint without the ViT: refused, then completed by a backbone file whose keys
@@ -91,8 +92,9 @@ XX
         .err()
         .expect("no ViT");
     assert!(
-        err.to_string()
-            .starts_with(&format!("missing weight `{VIT_PREFIX}.cls_token`")),
+        err.to_string().starts_with(&format!(
+            "missing weight `{VIT_PREFIX}.patch_embed.proj.weight`"
+        )),
         "{err}"
     );
     let vit: HashMap<String, Tensor> = vit
@@ -120,15 +122,29 @@ fn truncated_and_keyless_torch_checkpoints_are_refused() {
     let cut = dir.path().join("truncated.pth");
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).expect("write");
     let e = load_err("lite", &cut);
-    assert!(e.starts_with(&format!("{}: cannot read the torch checkpoint", cut.display())), "{e}");
+    assert!(
+        e.starts_with(&format!(
+            "{}: cannot read the torch checkpoint",
+            cut.display()
+        )),
+        "{e}"
+    );
 
     let keyless = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/no_state_dict.pth");
     let e = load_err("lite", &keyless);
-    assert!(e.contains("the torch checkpoint has no `state_dict` entry"), "{e}");
+    assert!(
+        e.contains("the torch checkpoint has no `state_dict` entry"),
+        "{e}"
+    );
 
     // The heads of lite alone: a strict load names the first missing key and the best match.
     let e = load_err("lite", &heads);
-    assert!(e.starts_with(&format!("missing weight `{VIT_PREFIX}.cls_token`")), "{e}");
+    assert!(
+        e.starts_with(&format!(
+            "missing weight `{VIT_PREFIX}.patch_embed.proj.weight`"
+        )),
+        "{e}"
+    );
     assert!(e.contains("the file looks like"), "{e}");
 
     let e = load_err("lite", &dir.path().join("absent.pth"));
@@ -136,7 +152,10 @@ fn truncated_and_keyless_torch_checkpoints_are_refused() {
     let junk = dir.path().join("junk.bin");
     std::fs::write(&junk, b"not a checkpoint at all").expect("write");
     let e = load_err("lite", &junk);
-    assert!(e.contains("neither a torch checkpoint nor safetensors"), "{e}");
+    assert!(
+        e.contains("neither a torch checkpoint nor safetensors"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -177,6 +196,8 @@ fn cpu_model_loads_through_the_same_type_and_inspect_names_it() {
         backbone: Some(weights.clone()),
         ..ModelFiles::new(config_path("cpu"), &weights)
     };
-    let e = EvlModel::load(&files).err().map(|e: ModelError| e.to_string());
+    let e = EvlModel::load(&files)
+        .err()
+        .map(|e: ModelError| e.to_string());
     assert!(e.is_some_and(|e| e.contains("has no DINOv2 backbone")));
 }
