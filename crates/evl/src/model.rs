@@ -42,7 +42,7 @@ pub enum ModelError {
     /// A strict-load failure; `looks_like` says which shipped variant the file matches best.
     #[error("{source}{}", looks_like.as_ref().map(|v| format!(" (the file looks like {v})")).unwrap_or_default())]
     Weights {
-        source: WeightsError,
+        source: Box<WeightsError>,
         looks_like: Option<String>,
     },
     #[error(transparent)]
@@ -277,7 +277,7 @@ fn looks_like(tensors: &HashMap<String, Tensor>) -> Option<String> {
 
 /// The model the nodes run: the `cpu` variant or the released EVL.
 pub enum EvlModel {
-    Cpu(CpuEvl),
+    Cpu(Box<CpuEvl>),
     Released(Box<ReleasedEvl>),
 }
 
@@ -319,7 +319,7 @@ impl EvlModel {
                         other => other.into(),
                     })?;
                 model.set_inference(true);
-                Ok(EvlModel::Cpu(model))
+                Ok(EvlModel::Cpu(Box::new(model)))
             }
             EncoderConfig::Dinov2(_) => {
                 Self::released_from_tensors(cfg, released_tensors(files)?, &files.weights)
@@ -338,7 +338,7 @@ impl EvlModel {
         match ReleasedEvl::load(cfg, &store) {
             Ok(m) => Ok(EvlModel::Released(Box::new(m))),
             Err(ReleasedError::Weights(source)) => Err(ModelError::Weights {
-                source,
+                source: Box::new(source),
                 looks_like: hint,
             }),
             Err(e) => Err(e.into()),
@@ -559,7 +559,7 @@ pub fn write_rule_weights(cfg: &EvlConfig, out: &Path) -> Result<usize, ModelErr
     for s in &spec {
         let t =
             rule_tensor(&s.key, &s.shape, &Device::Cpu).map_err(|source| ModelError::Weights {
-                source,
+                source: Box::new(source),
                 looks_like: None,
             })?;
         tensors.insert(s.key.clone(), t);
