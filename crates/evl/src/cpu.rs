@@ -586,6 +586,22 @@ fn data_stream(s: InputStream) -> Stream {
     }
 }
 
+/// Checks that `volume` is the `(1, channels, D, H, W)` input of a model's 3D half.
+pub(crate) fn check_volume(
+    volume: &Tensor,
+    channels: usize,
+    dhw: [usize; 3],
+) -> Result<(), String> {
+    let got = volume.dims();
+    if got.len() != 5 || got[0] != 1 || got[1] != channels || [got[2], got[3], got[4]] != dhw {
+        return Err(format!(
+            "the volume is {got:?}, the model takes [1, {channels}, {}, {}, {}]",
+            dhw[0], dhw[1], dhw[2]
+        ));
+    }
+    Ok(())
+}
+
 /// The cpu EVL model.
 pub struct CpuEvl {
     pub cfg: EvlConfig,
@@ -918,14 +934,12 @@ impl CpuEvl {
         volume: &Tensor,
         which: HeadSet,
     ) -> Result<(HeadsOutput, f64, f64), CpuEvlError> {
-        let want = (self.volume_channels(), self.cfg.lifter.voxel_size_dhw);
-        let got = volume.dims();
-        if got.len() != 5 || got[0] != 1 || got[1] != want.0 || [got[2], got[3], got[4]] != want.1 {
-            return Err(CpuEvlError::Input(format!(
-                "the volume is {got:?}, the model takes [1, {}, {}, {}, {}]",
-                want.0, want.1[0], want.1[1], want.1[2]
-            )));
-        }
+        check_volume(
+            volume,
+            self.volume_channels(),
+            self.cfg.lifter.voxel_size_dhw,
+        )
+        .map_err(CpuEvlError::Input)?;
         let t0 = Instant::now();
         let feat = self.net.forward(volume)?;
         let net3d = t0.elapsed().as_secs_f64();

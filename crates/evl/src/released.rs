@@ -373,14 +373,12 @@ impl ReleasedEvl {
         volume: &Tensor,
         which: HeadSet,
     ) -> Result<(HeadsOutput, f64, f64), ReleasedError> {
-        let want = (self.volume_channels(), self.cfg.lifter.voxel_size_dhw);
-        let got = volume.dims();
-        if got.len() != 5 || got[0] != 1 || got[1] != want.0 || [got[2], got[3], got[4]] != want.1 {
-            return Err(ReleasedError::Input(format!(
-                "the volume is {got:?}, the model takes [1, {}, {}, {}, {}]",
-                want.0, want.1[0], want.1[1], want.1[2]
-            )));
-        }
+        crate::cpu::check_volume(
+            volume,
+            self.volume_channels(),
+            self.cfg.lifter.voxel_size_dhw,
+        )
+        .map_err(ReleasedError::Input)?;
         let t0 = Instant::now();
         let feat = self.net.neck.forward(volume)?;
         let neck_s = t0.elapsed().as_secs_f64();
