@@ -1,6 +1,6 @@
 //! Reference fixtures: discovery, loading and tolerance comparisons for parity tests.
 //!
-//! Inputs: a vectors folder (`$EGOVOX_VECTORS_DIR/evl`, default `<workspace>/../shared/vectors/evl`)
+//! Inputs: a vectors folder (`$EGOVOX_VECTORS_DIR/evl`, default `<workspace>/testdata/vectors/evl`)
 //! holding `<set>_inputs.safetensors` / `<set>_outputs.safetensors` pairs, each with a JSON index
 //! beside it. Outputs: tensors by fixture name, and comparison reports that work for both storage
 //! kinds (full tensors, and large tensors stored as 4096 sampled `<name>.idx` / `<name>.val`).
@@ -75,12 +75,12 @@ struct IndexFile {
     diagnostics: Option<serde_json::Value>,
 }
 
-/// The folder with the EVL fixtures: `$EGOVOX_VECTORS_DIR/evl`, else `../shared/vectors/evl`
-/// beside the workspace root.
+/// The folder with the EVL fixtures: `$EGOVOX_VECTORS_DIR/evl`, else `testdata/vectors/evl` in the
+/// repository.
 pub fn vectors_dir() -> PathBuf {
     match std::env::var_os("EGOVOX_VECTORS_DIR") {
         Some(dir) => PathBuf::from(dir).join("evl"),
-        None => Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/vectors/evl"),
+        None => Path::new(env!("CARGO_MANIFEST_DIR")).join("../../testdata/vectors/evl"),
     }
 }
 

@@ -1,7 +1,7 @@
 //! Camera models of Aria data: Fisheye624 (FisheyeRadTanThinPrism) and Linear (pinhole).
 //!
 //! Formulas and validity rules follow projectaria_tools (REFERENCE.md section 2) and reproduce
-//! its golden vectors (`shared/vectors/fisheye624/`): projection to < 1e-9 px, unprojection to
+//! its golden vectors (`testdata/vectors/fisheye624/`): projection to < 1e-9 px, unprojection to
 //! < 1e-14 rad and the same valid/invalid verdict on every case.
 
 use nalgebra::{Vector2, Vector3};

@@ -1,5 +1,5 @@
 //! Golden vectors from projectaria_tools: every `*.json` in `$EGOVOX_VECTORS_DIR/fisheye624/`
-//! (default `shared/vectors/fisheye624/` beside the workspace).
+//! (default `testdata/vectors/fisheye624/` in the repository).
 
 use std::path::{Path, PathBuf};
 
@@ -16,7 +16,7 @@ fn vectors_dir() -> PathBuf {
         .unwrap_or_else(|| {
             PathBuf::from(concat!(
                 env!("CARGO_MANIFEST_DIR"),
-                "/../../../shared/vectors"
+                "/../../testdata/vectors"
             ))
         });
     root.join("fisheye624")

@@ -8,7 +8,7 @@
 //!
 //! `recordings/adt-test-clip.mcap` was made with
 //! `cargo run --release -p egovox-recording --example import_aria -- adt
-//! ../shared/data/aria/adt_test_sequence recordings/adt-test-clip.mcap`.
+//! testdata/aria/adt_test_sequence recordings/adt-test-clip.mcap`.
 
 use std::path::PathBuf;
 use std::process::ExitCode;

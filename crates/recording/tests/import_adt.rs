@@ -1,4 +1,4 @@
-//! Import of the real ADT test clip (`shared/data/aria/adt_test_sequence`).
+//! Import of the real ADT test clip (`testdata/aria/adt_test_sequence`).
 //!
 //! The VRS part needs `python3` with projectaria-tools; without it these tests fail with the
 //! pip command, unless `EGOVOX_SKIP_PYTHON=1`, which imports the boxes only.

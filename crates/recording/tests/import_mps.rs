@@ -1,4 +1,4 @@
-//! Import of the real MPS sample (`shared/data/aria/mps_sample/slam`), and of MPS + VRS.
+//! Import of the real MPS sample (`testdata/aria/mps_sample/slam`), and of MPS + VRS.
 
 mod import_support;
 

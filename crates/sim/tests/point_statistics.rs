@@ -3,7 +3,7 @@
 use egovox_sim::{SimConfig, simulate};
 
 /// Median inv_dist_std (1/m) of the real MPS sample
-/// `shared/data/aria/mps_sample/slam/semidense_points.csv.gz` (99,472 points).
+/// `testdata/aria/mps_sample/slam/semidense_points.csv.gz` (99,472 points).
 const REAL_MEDIAN_INV_DIST_STD: f64 = 0.0031;
 /// Median dist_std (m) of the same sample.
 const REAL_MEDIAN_DIST_STD: f64 = 0.024;

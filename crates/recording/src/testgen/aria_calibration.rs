@@ -1,7 +1,7 @@
 //! Real Aria camera calibrations for synthetic recordings.
 //!
 //! The numbers come from the Aria Digital Twin (ADT) sample clip calibration, as stored in
-//! `shared/vectors/fisheye624/adt_camera_rgb_240.json` (RGB already rescaled from 1408 to 240
+//! `testdata/vectors/fisheye624/adt_camera_rgb_240.json` (RGB already rescaled from 1408 to 240
 //! pixels) and `adt_camera_slam_left.json` / `adt_camera_slam_right.json` (640x480; the SLAM values are
 //! `egovox_geom::aria`'s, the one home of the reference calibrations). Rotations of
 //! `T_device_camera` are the JSON matrices converted to unit quaternions (w, x, y, z).

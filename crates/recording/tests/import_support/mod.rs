@@ -10,14 +10,14 @@ use std::process::Command;
 use egovox_recording::RecordingReader;
 use egovox_recording::import::PIP_INSTALL;
 
-/// `shared/data/aria` beside the repository, or `$EGOVOX_DATA_DIR`.
+/// The real Aria samples: `testdata/aria` in the repository, or `$EGOVOX_DATA_DIR`.
 pub fn data_dir() -> PathBuf {
     std::env::var_os("EGOVOX_DATA_DIR")
         .map(PathBuf::from)
         .unwrap_or_else(|| {
             PathBuf::from(concat!(
                 env!("CARGO_MANIFEST_DIR"),
-                "/../../../shared/data/aria"
+                "/../../testdata/aria"
             ))
         })
 }

@@ -2,7 +2,7 @@
 the official projectaria-tools readers (not with egovox):
 
     pip install --no-deps projectaria-tools==2.3.0 numpy
-    python3 crates/recording/tests/python/aria_reference_values.py ../shared/data/aria
+    python3 crates/recording/tests/python/aria_reference_values.py testdata/aria
 
 ADT: AriaDigitalTwinDataProvider's boxes (T_scene_object, aabb) and device poses, interpolated
 on SE(3) with sophus.interpolate, then rotated from ADT's Y-up scene to egovox's z-up world
@@ -80,6 +80,6 @@ def mps_sample(slam: Path):
 
 
 if __name__ == "__main__":
-    data = Path(sys.argv[1] if len(sys.argv) > 1 else "../shared/data/aria")
+    data = Path(sys.argv[1] if len(sys.argv) > 1 else "testdata/aria")
     adt(data / "adt_test_sequence")
     mps_sample(data / "mps_sample" / "slam")
