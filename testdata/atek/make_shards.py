@@ -30,17 +30,16 @@ ATEK's own path discovery finds them):
                                     naming the scene folder, opened by SimVrsDataProvider
   ATEK repo data/ase_to_atek.csv -> ase_to_atek.csv (category mapping file, embedded below)
 
-Usage (see README.md):
-  python3 make_shards.py --scene /tmp/atek_src/scene_7 --seq sim_seed7 \
-      --out testdata/atek [--with-depth] [--raw-dir DIR]
-  or let it run the simulator:  --egovox /tmp/egovox-bin --seed 7 --seconds 4
+Usage (see README.md; the committed shards are seed 1, 3 s):
+  egovox sim --seed 1 --seconds 3 --out scratch/scene_1
+  python3 make_shards.py --scene scratch/scene_1 --seq sim_seed1 \
+      --out testdata/atek [--with-depth] [--skip-begin-seconds S] [--raw-dir DIR]
+  or let it run the simulator:  --egovox target/release/egovox --seed 1 --seconds 3
 """
 
 import argparse
 import bisect
 import csv
-import gzip
-import io
 import json
 import logging
 import os
@@ -447,9 +446,9 @@ def main():
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", help="egovox-sim scene folder (made by `egovox sim`)")
     ap.add_argument("--egovox", help="egovox binary; with --seed/--seconds runs the sim")
-    ap.add_argument("--seed", type=int, default=7)
-    ap.add_argument("--seconds", type=float, default=4.0)
-    ap.add_argument("--seq", default="sim_seed7", help="sequence name = output sub-folder")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--seconds", type=float, default=3.0)
+    ap.add_argument("--seq", default="sim_seed1", help="sequence name = output sub-folder")
     ap.add_argument("--out", default=os.path.dirname(os.path.abspath(__file__)))
     ap.add_argument("--raw-dir", help="where to write the converted raw folder "
                     "(default: a temporary folder)")

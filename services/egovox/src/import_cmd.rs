@@ -17,6 +17,8 @@ pub enum ImportKindArg {
     Mps,
     /// Aria Digital Twin sequence folder (images from its video.vrs).
     Adt,
+    /// A folder of ATEK WebDataset shards of one sequence (shards-0000.tar, ...).
+    Atek,
 }
 
 impl From<ImportKindArg> for ImportKind {
@@ -25,6 +27,7 @@ impl From<ImportKindArg> for ImportKind {
             ImportKindArg::Ase => ImportKind::Ase,
             ImportKindArg::Mps => ImportKind::Mps,
             ImportKindArg::Adt => ImportKind::Adt,
+            ImportKindArg::Atek => ImportKind::Atek,
         }
     }
 }
@@ -35,7 +38,7 @@ pub struct ImportArgs {
     /// Source layout.
     #[arg(value_enum)]
     pub kind: ImportKindArg,
-    /// Source folder (ASE scene, MPS `slam/` or its parent, ADT sequence).
+    /// Source folder (ASE scene, MPS `slam/` or its parent, ADT sequence, ATEK shards).
     pub src: PathBuf,
     /// Output recording (.mcap).
     #[arg(short, long)]

@@ -241,33 +241,8 @@ pub fn import_ase(
             } => {
                 let s = &traj.samples[sample];
                 let bytes = std::fs::read(&path).map_err(|e| ImportError::io(&path, e))?;
-                let img_err = |detail: String| ImportError::Image {
-                    path: path.clone(),
-                    detail,
-                };
-                let (encoding, w, h) = images::sniff(&bytes).map_err(img_err)?;
-                let target = options.target_size(stream);
-                let resize = target.is_some_and(|tgt| tgt != (w, h));
-                let (image, cal) = if resize || options.reencode_jpeg {
-                    let (px, w, h, c) = images::decode_u8(&bytes).map_err(img_err)?;
-                    super::encode_frame(
-                        &px,
-                        (w, h, c),
-                        &cals[stream],
-                        target,
-                        options.jpeg_quality,
-                        &path,
-                    )?
-                } else {
-                    let cal = calib::rescale_to(&cals[stream], w, h).map_err(img_err)?;
-                    let image = v1::Image {
-                        encoding: encoding as i32,
-                        width: w,
-                        height: h,
-                        data: bytes,
-                    };
-                    (image, cal)
-                };
+                let (image, cal) =
+                    super::stored_image(bytes, &cals[stream], stream, options, &path)?;
                 let topic = topics::camera_frame_topic(stream);
                 let header = sink.header(&topic, t);
                 let msg = super::camera_frame(

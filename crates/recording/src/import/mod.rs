@@ -12,6 +12,8 @@
 //! * [`ImportKind::Adt`]: an Aria Digital Twin sequence: trajectory and object poses rotated from
 //!   ADT's Y-up world to z-up ([`trajectory::r_zup_yup`]), GT boxes, GT depth when present, and
 //!   the images of `video.vrs` with their factory calibrations.
+//! * [`ImportKind::Atek`]: the ATEK WebDataset shards of one sequence (EFM preprocessing, read
+//!   by `egovox_aria`): overlapping samples merged into one stream, GT boxes in the EFM taxonomy.
 //!
 //! VRS is read by the official `projectaria-tools` Python package through
 //! `tools/vrs_export.py` (module [`vrs`]). Bad input is an error naming file, line and column, or
@@ -19,6 +21,7 @@
 
 mod adt;
 mod ase;
+mod atek;
 pub mod calib;
 mod csv;
 pub mod error;
@@ -44,6 +47,7 @@ use nalgebra::Vector3;
 
 pub use adt::import_adt;
 pub use ase::import_ase;
+pub use atek::import_atek;
 pub use error::{ImportError, Location, PIP_INSTALL};
 pub use mps::import_mps;
 pub use obb_csv::{
@@ -64,6 +68,8 @@ pub enum ImportKind {
     Mps,
     /// Aria Digital Twin sequence folder.
     Adt,
+    /// ATEK WebDataset shards of one sequence (EFM preprocessing).
+    Atek,
 }
 
 impl ImportKind {
@@ -73,6 +79,7 @@ impl ImportKind {
             ImportKind::Ase => "ase",
             ImportKind::Mps => "mps",
             ImportKind::Adt => "adt",
+            ImportKind::Atek => "atek",
         }
     }
 }
@@ -84,7 +91,10 @@ impl std::str::FromStr for ImportKind {
             "ase" => Ok(ImportKind::Ase),
             "mps" => Ok(ImportKind::Mps),
             "adt" => Ok(ImportKind::Adt),
-            other => Err(format!("unknown import kind `{other}` (ase, mps, adt)")),
+            "atek" => Ok(ImportKind::Atek),
+            other => Err(format!(
+                "unknown import kind `{other}` (ase, mps, adt, atek)"
+            )),
         }
     }
 }
@@ -236,6 +246,7 @@ pub fn import(
         ImportKind::Ase => import_ase(src, out, options),
         ImportKind::Mps => import_mps(src, out, options),
         ImportKind::Adt => import_adt(src, out, options),
+        ImportKind::Atek => import_atek(src, out, options),
     }
 }
 
@@ -333,6 +344,44 @@ fn camera_frame(
         gravity_world: Some((*gravity_world).into()),
         exposure_ns,
     }
+}
+
+/// The stored form of an encoded frame (JPEG or PNG bytes) of `stream`: the bytes as they are,
+/// with the calibration rescaled to their size; or, when the options resize the stream or ask for
+/// re-encoding, decoded, resized and JPEG-encoded. `at` names the frame in errors.
+fn stored_image(
+    bytes: Vec<u8>,
+    calibration: &CameraCalibration,
+    stream: &str,
+    options: &ImportOptions,
+    at: &Path,
+) -> Result<(v1::Image, CameraCalibration), ImportError> {
+    let img_err = |detail: String| ImportError::Image {
+        path: at.to_path_buf(),
+        detail,
+    };
+    let (encoding, w, h) = images::sniff(&bytes).map_err(img_err)?;
+    let target = options.target_size(stream);
+    let resize = target.is_some_and(|tgt| tgt != (w, h));
+    if resize || options.reencode_jpeg {
+        let (px, w, h, c) = images::decode_u8(&bytes).map_err(img_err)?;
+        return encode_frame(
+            &px,
+            (w, h, c),
+            calibration,
+            target,
+            options.jpeg_quality,
+            at,
+        );
+    }
+    let cal = calib::rescale_to(calibration, w, h).map_err(img_err)?;
+    let image = v1::Image {
+        encoding: encoding as i32,
+        width: w,
+        height: h,
+        data: bytes,
+    };
+    Ok((image, cal))
 }
 
 /// Turns raw 8-bit pixels into a stored image: resized (area filter) to `target` when given,

@@ -63,7 +63,7 @@ impl InputSummary {
 /// The result of an import.
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
 pub struct ImportReport {
-    /// `ase`, `mps` or `adt`.
+    /// `ase`, `mps`, `adt` or `atek`.
     pub kind: String,
     /// The source folder.
     pub source: PathBuf,

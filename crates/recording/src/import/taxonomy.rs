@@ -49,6 +49,66 @@ const SYNONYMS: &[(&str, &str)] = &[
     ("mat", "floor_mat"),
 ];
 
+/// ATEK's category names and the EFM class each becomes: efm3d's
+/// `config/taxonomy/atek_to_efm.csv` (ATEK name, EFM name; the EFM id is the name's `sem_id`).
+/// ATEK's `other` is not a class: efm3d drops those boxes.
+pub const ATEK_TO_EFM: &[(&str, &str)] = &[
+    ("table", "table"),
+    ("sofa", "sofa"),
+    ("shelves", "shelf"),
+    ("chair", "chair"),
+    ("bed", "bed"),
+    ("floor mat", "floor_mat"),
+    ("exercise_weight", "exercise_weight"),
+    ("cutlery", "cutlery"),
+    ("container", "container"),
+    ("clock", "clock"),
+    ("cart", "cart"),
+    ("vase", "vase"),
+    ("tent", "tent"),
+    ("plant", "flower_pot"),
+    ("pillow", "pillow"),
+    ("mount", "mount"),
+    ("lamp", "lamp"),
+    ("ladder", "ladder"),
+    ("fan", "fan"),
+    ("cabinet", "cabinet"),
+    ("jar", "jar"),
+    ("picture", "picture_frame"),
+    ("mirror", "mirror"),
+    ("electronic_device", "electronic_device"),
+    ("dresser", "dresser"),
+    ("clothes_rack", "clothes_rack"),
+    ("battery_charger", "battery_charger"),
+    ("air_conditioner", "air_conditioner"),
+    ("window", "window"),
+];
+
+/// What an ATEK category name becomes in the EFM taxonomy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AtekClass {
+    /// An EFM class: `sem_id` and name.
+    Efm(i32, &'static str),
+    /// ATEK's `other`: not an object class, left out as efm3d does.
+    Other,
+    /// A name outside efm3d's mapping.
+    Unknown,
+}
+
+/// Maps an ATEK category name with [`ATEK_TO_EFM`] (exact names, as efm3d looks them up).
+pub fn map_atek_category(name: &str) -> AtekClass {
+    if name == "other" {
+        return AtekClass::Other;
+    }
+    match ATEK_TO_EFM.iter().find(|(a, _)| *a == name) {
+        Some((_, efm)) => match ase_class_id(efm) {
+            Some(id) => AtekClass::Efm(id, ASE_CLASSES[id as usize]),
+            None => AtekClass::Unknown,
+        },
+        None => AtekClass::Unknown,
+    }
+}
+
 /// The `sem_id` of an ASE class name (exact, case-insensitive, spaces as underscores).
 pub fn ase_class_id(name: &str) -> Option<i32> {
     let n = normalise(name);
@@ -85,5 +145,15 @@ mod tests {
         for (_, target) in SYNONYMS {
             assert!(ase_class_id(target).is_some(), "{target}");
         }
+        // efm3d's ATEK mapping covers the 29 classes once each, ids in table order.
+        assert_eq!(ATEK_TO_EFM.len(), ASE_CLASSES.len());
+        for (i, (atek, _)) in ATEK_TO_EFM.iter().enumerate() {
+            assert_eq!(
+                map_atek_category(atek),
+                AtekClass::Efm(i as i32, ASE_CLASSES[i])
+            );
+        }
+        assert_eq!(map_atek_category("other"), AtekClass::Other);
+        assert_eq!(map_atek_category("book"), AtekClass::Unknown);
     }
 }

@@ -15,10 +15,7 @@ pub fn data_dir() -> PathBuf {
     std::env::var_os("EGOVOX_DATA_DIR")
         .map(PathBuf::from)
         .unwrap_or_else(|| {
-            PathBuf::from(concat!(
-                env!("CARGO_MANIFEST_DIR"),
-                "/../../testdata/aria"
-            ))
+            PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../testdata/aria"))
         })
 }
 
