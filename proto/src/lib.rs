@@ -55,6 +55,7 @@ named!(
     ReplayCommand,
     ReplayState,
     SceneQuery,
+    Visibility,
 );
 
 #[cfg(test)]

@@ -15,6 +15,7 @@ pub fn message_type_for_topic(topic: &str) -> Option<&'static str> {
         ["gt", "depth", _] => "egovox.v1.DepthFrame",
         ["gt", "obbs"] | ["pred", "obbs"] | ["scene", "obbs"] => "egovox.v1.Boxes",
         ["gt", "mesh"] | ["scene", "mesh"] => "egovox.v1.Mesh",
+        ["gt", "visible"] => "egovox.v1.Visibility",
         ["lifted"] | ["pred", "occupancy"] => "egovox.v1.Volume",
         ["eval", "metrics"] => "egovox.v1.Metrics",
         ["stats", _] => "egovox.v1.NodeStatus",
@@ -37,6 +38,7 @@ pub fn gt_depth_topic(stream: &str) -> String {
 pub const POINTS: &str = "sensor/points";
 pub const GT_OBBS: &str = "gt/obbs";
 pub const GT_MESH: &str = "gt/mesh";
+pub const GT_VISIBLE: &str = "gt/visible";
 pub const LIFTED: &str = "lifted";
 pub const PRED_OBBS: &str = "pred/obbs";
 pub const PRED_OCCUPANCY: &str = "pred/occupancy";

@@ -2,9 +2,10 @@
 //!
 //! Inputs: `gt/obbs` (the scene's GT boxes), `pred/obbs` (each snippet's detections with the grid
 //! they were predicted in), `scene/obbs` (the tracked scene), `gt/mesh` and `scene/mesh`.
-//! Snippet level: each snippet's detections against the GT boxes whose centre lies inside that
-//! snippet's voxel grid (the recording carries no per-frame visibility, so in-grid stands for
-//! visible), pooled over snippets. Each snippet is matched when it comes, against the GT then in
+//! Snippet level (EFM3D's protocol): each snippet's detections against the GT boxes visible in
+//! any frame of the snippet (`gt/visible`, per frame time) whose centre lies inside the
+//! snippet's voxel grid, pooled over snippets; a stream without `gt/visible` falls back to every
+//! GT box in the grid, and the report says which rule it used (`detection.snippet_ground_truth`). Each snippet is matched when it comes, against the GT then in
 //! force (one that comes before any GT waits for it), and only its detections' scores and matches
 //! are kept, so a long run holds about 20 bytes per detection. Sequence level: the last tracked scene against all GT boxes.
 //! Surface: the last fused mesh against the GT mesh (10,000 seeded samples, exact distances).
@@ -72,20 +73,29 @@ pub struct EvaluatorSummary {
 
 enum In {
     Gt(v1::Boxes),
+    Visible(v1::Visibility),
     Pred(v1::Boxes),
     Scene(v1::Boxes),
     GtMesh(v1::Mesh),
     SceneMesh(v1::Mesh),
 }
 
+/// A box of a message: the box, its class, its score and its instance id.
+type MetricBox = (egovox_geom::Obb, u32, f64, i64);
+
 /// Boxes of a message as metric boxes; bad boxes come back as reasons.
-fn boxes_of(msg: &v1::Boxes) -> (Vec<(egovox_geom::Obb, u32, f64)>, Vec<String>) {
+fn boxes_of(msg: &v1::Boxes) -> (Vec<MetricBox>, Vec<String>) {
     let mut out = Vec::new();
     let mut bad = Vec::new();
     for (i, b) in msg.boxes.iter().enumerate() {
         match b.to_obb() {
             Ok(o) if b.class_id >= 0 && (b.class_id as usize) < ASE_CLASSES.len() => {
-                out.push((o, b.class_id as u32, f64::from(b.probability)));
+                out.push((
+                    o,
+                    b.class_id as u32,
+                    f64::from(b.probability),
+                    b.instance_id,
+                ));
             }
             Ok(_) => bad.push(format!(
                 "box {i}: class id {} is not an ASE class",
@@ -286,13 +296,21 @@ pub fn write_report(
 /// device); the oldest are then dropped from the evaluation, and counted.
 pub const MAX_SNIPPETS_WITHOUT_GT: usize = 1024;
 
+/// How far back (before the newest frame) the per-frame visibility is kept.
+const VISIBILITY_HORIZON_NS: i64 = 60_000_000_000;
+
 /// State of a running evaluation.
 #[derive(Default)]
 struct State {
     /// The GT boxes in force; `None` until the first GT message.
     gt: Option<Vec<GroundTruth>>,
-    /// Snippets that came before any GT: detections and the grid they were predicted in.
-    pending: std::collections::VecDeque<(Vec<Detection>, VoxelGridSpec)>,
+    /// The instance id of each box of `gt`, in the same order.
+    gt_ids: Vec<i64>,
+    /// Instances visible per frame time (`gt/visible`); empty for a stream without visibility.
+    visible: std::collections::BTreeMap<i64, Vec<i64>>,
+    /// Snippets that came before any GT: detections, the grid they were predicted in and their
+    /// window (first and last frame time).
+    pending: std::collections::VecDeque<(Vec<Detection>, VoxelGridSpec, (i64, i64))>,
     /// Every snippet matched so far, each against the GT in force when it came (or, for those
     /// that came before any GT, against the first GT). Holds each detection's score and matches,
     /// not the snippets: memory grows by about 20 bytes per evaluated detection.
@@ -305,12 +323,63 @@ struct State {
 }
 
 impl State {
+    /// The snippet-level GT of a window and grid: the boxes visible in any frame of the window
+    /// (when the stream has `gt/visible`) whose centre is inside the grid.
+    fn snippet_ground_truth(
+        &self,
+        gt: &[GroundTruth],
+        grid: &VoxelGridSpec,
+        (start, end): (i64, i64),
+    ) -> Vec<GroundTruth> {
+        if self.visible.is_empty() {
+            return gt_in_grid(gt, grid);
+        }
+        let seen: std::collections::HashSet<i64> = self
+            .visible
+            .range(start..=end.max(start))
+            .flat_map(|(_, ids)| ids.iter().copied())
+            .collect();
+        let visible: Vec<GroundTruth> = gt
+            .iter()
+            .zip(&self.gt_ids)
+            .filter(|(_, id)| seen.contains(id))
+            .map(|(g, _)| *g)
+            .collect();
+        gt_in_grid(&visible, grid)
+    }
+
+    /// Records the instances visible at `t_ns`. Entries older than a minute before the newest
+    /// one go once no snippet waits for GT (snippet windows span seconds).
+    fn set_visible(&mut self, t_ns: i64, mut ids: Vec<i64>) {
+        ids.sort_unstable();
+        ids.dedup();
+        self.visible.insert(t_ns, ids);
+        if self.pending.is_empty()
+            && let Some((&newest, _)) = self.visible.last_key_value()
+        {
+            let keep = self
+                .visible
+                .split_off(&newest.saturating_sub(VISIBILITY_HORIZON_NS));
+            self.visible = keep;
+        }
+    }
+
+    /// Which snippet-level GT rule applies (for the report).
+    fn snippet_rule(&self) -> &'static str {
+        if self.visible.is_empty() {
+            "in_grid"
+        } else {
+            "visible"
+        }
+    }
+
     /// A snippet's detections: matched now against the GT in its grid, or held until GT comes.
     fn add_snippet(
         &mut self,
         index: u64,
         detections: Vec<Detection>,
         grid: VoxelGridSpec,
+        window: (i64, i64),
         cfg: &DetectionEvalConfig,
     ) {
         let Some(gt) = &self.gt else {
@@ -324,11 +393,11 @@ impl State {
                 self.pending.pop_front();
                 self.dropped_without_gt += 1;
             }
-            self.pending.push_back((detections, grid));
+            self.pending.push_back((detections, grid, window));
             return;
         };
         let group = EvalGroup {
-            ground_truth: gt_in_grid(gt, &grid),
+            ground_truth: self.snippet_ground_truth(gt, &grid, window),
             detections,
         };
         // Boxes were validated on arrival; a group that still fails is a bug to see.
@@ -338,13 +407,15 @@ impl State {
         }
     }
 
-    /// New GT: later snippets are matched against it, and those held for want of GT now.
-    fn set_gt(&mut self, gt: Vec<GroundTruth>, cfg: &DetectionEvalConfig) {
+    /// New GT (boxes and their instance ids): later snippets are matched against it, and those
+    /// held for want of GT now.
+    fn set_gt(&mut self, gt: Vec<GroundTruth>, ids: Vec<i64>, cfg: &DetectionEvalConfig) {
         self.gt = Some(gt);
+        self.gt_ids = ids;
         let held = std::mem::take(&mut self.pending);
         let first = self.pool.groups() as u64 + self.dropped_without_gt;
-        for (i, (d, g)) in held.into_iter().enumerate() {
-            self.add_snippet(first + i as u64, d, g, cfg);
+        for (i, (d, g, w)) in held.into_iter().enumerate() {
+            self.add_snippet(first + i as u64, d, g, w, cfg);
         }
     }
 
@@ -362,10 +433,10 @@ impl State {
     }
 }
 
-fn detections(boxes: Vec<(egovox_geom::Obb, u32, f64)>) -> Vec<Detection> {
+fn detections(boxes: Vec<MetricBox>) -> Vec<Detection> {
     boxes
         .into_iter()
-        .map(|(obb, class_id, score)| Detection {
+        .map(|(obb, class_id, score, _)| Detection {
             obb,
             class_id,
             score,
@@ -380,6 +451,7 @@ pub async fn run(ctx: NodeContext, cfg: EvaluatorConfig) -> anyhow::Result<Evalu
     let ups: Vec<&str> = cfg.upstreams.iter().map(String::as_str).collect();
     let mut inbox = ctx.inbox_following_all::<In>(&ups).await?;
     inbox.subscribe(topics::GT_OBBS, In::Gt).await?;
+    inbox.subscribe(topics::GT_VISIBLE, In::Visible).await?;
     inbox.subscribe(topics::PRED_OBBS, In::Pred).await?;
     inbox.subscribe(topics::SCENE_OBBS, In::Scene).await?;
     inbox.subscribe(topics::GT_MESH, In::GtMesh).await?;
@@ -405,15 +477,20 @@ pub async fn run(ctx: NodeContext, cfg: EvaluatorConfig) -> anyhow::Result<Evalu
             In::Gt(m) => {
                 let (b, bad) = boxes_of(&m);
                 bad.iter().for_each(|r| reject(r));
+                let ids: Vec<i64> = b.iter().map(|x| x.3).collect();
                 let gt: Vec<GroundTruth> = b
                     .into_iter()
-                    .map(|(obb, class_id, _)| GroundTruth { obb, class_id })
+                    .map(|(obb, class_id, _, _)| GroundTruth { obb, class_id })
                     .collect();
                 // The same GT again (a looping replay sends it every pass) changes nothing.
                 if st.gt.as_ref() != Some(&gt) {
-                    st.set_gt(gt, &det_cfg);
+                    st.set_gt(gt, ids, &det_cfg);
                 }
             }
+            In::Visible(m) => match m.header.as_ref() {
+                Some(h) => st.set_visible(h.stamp_ns, m.instance_ids),
+                None => reject("visibility without a header (no frame time)"),
+            },
             In::Scene(m) => {
                 let (b, bad) = boxes_of(&m);
                 bad.iter().for_each(|r| reject(r));
@@ -433,7 +510,8 @@ pub async fn run(ctx: NodeContext, cfg: EvaluatorConfig) -> anyhow::Result<Evalu
                 };
                 let (b, bad) = boxes_of(&m);
                 bad.iter().for_each(|r| reject(r));
-                st.add_snippet(summary.snippets, detections(b), grid, &det_cfg);
+                let window = (m.window_start_ns, m.window_end_ns);
+                st.add_snippet(summary.snippets, detections(b), grid, window, &det_cfg);
                 summary.snippets += 1;
                 if summary.snippets.is_multiple_of(cfg.every.max(1)) {
                     let sm = st.snippet_metrics(&det_cfg);
@@ -499,6 +577,7 @@ pub async fn run(ctx: NodeContext, cfg: EvaluatorConfig) -> anyhow::Result<Evalu
         &summary.surface,
         serde_json::json!({ "snippets": summary.snippets, "unevaluated": summary.unevaluated }),
     );
+    summary.report["detection"]["snippet_ground_truth"] = st.snippet_rule().into();
     if let Some(dir) = &cfg.out_dir {
         summary.files = write_report(
             dir,
@@ -556,6 +635,9 @@ mod tests {
         .unwrap()
     }
 
+    /// A snippet window.
+    const W: (i64, i64) = (0, 900);
+
     fn det(x: f64, score: f64) -> Detection {
         Detection {
             obb: obb(x),
@@ -595,21 +677,21 @@ mod tests {
         let cfg = DetectionEvalConfig::default();
         let mut st = State::default();
         let s = snippets();
-        st.add_snippet(0, s[0].clone(), grid(), &cfg);
+        st.add_snippet(0, s[0].clone(), grid(), W, &cfg);
         assert_eq!(st.snippet_metrics(&cfg), None, "no GT yet");
         assert_eq!(st.pending.len(), 1);
-        st.set_gt(gt(&[0.0]), &cfg);
+        st.set_gt(gt(&[0.0]), vec![1], &cfg);
         assert!(st.pending.is_empty());
-        st.add_snippet(1, s[1].clone(), grid(), &cfg);
+        st.add_snippet(1, s[1].clone(), grid(), W, &cfg);
         let both_on_first = batch(&[(s[0].clone(), gt(&[0.0])), (s[1].clone(), gt(&[0.0]))]);
         assert_eq!(st.snippet_metrics(&cfg), Some(both_on_first.clone()));
 
         // The same GT again changes nothing; another GT is the truth for the snippets after it.
         let mut again = State::default();
-        again.set_gt(gt(&[0.0]), &cfg);
-        again.add_snippet(0, s[0].clone(), grid(), &cfg);
-        again.set_gt(gt(&[1.0]), &cfg);
-        again.add_snippet(1, s[1].clone(), grid(), &cfg);
+        again.set_gt(gt(&[0.0]), vec![1], &cfg);
+        again.add_snippet(0, s[0].clone(), grid(), W, &cfg);
+        again.set_gt(gt(&[1.0]), vec![2], &cfg);
+        again.add_snippet(1, s[1].clone(), grid(), W, &cfg);
         let each_on_its_own = batch(&[(s[0].clone(), gt(&[0.0])), (s[1].clone(), gt(&[1.0]))]);
         assert_eq!(again.snippet_metrics(&cfg), Some(each_on_its_own.clone()));
         assert_ne!(each_on_its_own.map, both_on_first.map);
@@ -620,12 +702,37 @@ mod tests {
         let cfg = DetectionEvalConfig::default();
         let mut st = State::default();
         for i in 0..MAX_SNIPPETS_WITHOUT_GT + 5 {
-            st.add_snippet(i as u64, vec![det(0.0, 0.5)], grid(), &cfg);
+            st.add_snippet(i as u64, vec![det(0.0, 0.5)], grid(), W, &cfg);
         }
         assert_eq!(st.pending.len(), MAX_SNIPPETS_WITHOUT_GT);
         assert_eq!(st.dropped_without_gt, 5);
-        st.set_gt(gt(&[0.0]), &cfg);
+        st.set_gt(gt(&[0.0]), vec![1], &cfg);
         assert_eq!(st.pool.groups(), MAX_SNIPPETS_WITHOUT_GT);
         assert_eq!(st.snippet_metrics(&cfg).unwrap().map, Some(1.0));
+    }
+
+    #[test]
+    fn snippet_gt_is_the_boxes_visible_in_the_window() {
+        let cfg = DetectionEvalConfig::default();
+        let mut st = State::default();
+        // Two GT boxes in the grid; instance 7 is seen at 100 ns, instance 8 only at 2000 ns.
+        st.set_gt(gt(&[0.0, 1.0]), vec![7, 8], &cfg);
+        let all = st.snippet_ground_truth(&gt(&[0.0, 1.0]), &grid(), W);
+        assert_eq!(all.len(), 2, "no visibility yet: every box in the grid");
+        assert_eq!(st.snippet_rule(), "in_grid");
+        st.set_visible(100, vec![7]);
+        st.set_visible(2000, vec![8, 8]);
+        assert_eq!(st.snippet_rule(), "visible");
+        let seen = st.snippet_ground_truth(&gt(&[0.0, 1.0]), &grid(), W);
+        assert_eq!(seen, gt(&[0.0]));
+        let later = st.snippet_ground_truth(&gt(&[0.0, 1.0]), &grid(), (1000, 2000));
+        assert_eq!(later, gt(&[1.0]));
+        assert!(
+            st.snippet_ground_truth(&gt(&[0.0, 1.0]), &grid(), (200, 1900))
+                .is_empty()
+        );
+        // Old entries are forgotten past the horizon.
+        st.set_visible(2000 + VISIBILITY_HORIZON_NS + 1, vec![]);
+        assert!(!st.visible.contains_key(&100));
     }
 }

@@ -9,6 +9,7 @@
 //! | `semidense_points.csv.gz` + `semidense_observations.csv.gz` | `sensor/points` per frame time |
 //! | `gt_scene_obbs.csv` (efm3d CSV), else `ase_scene_language.txt` `make_bbox`/`make_window` | `gt/obbs` |
 //! | `gt_mesh.ply` | `gt/mesh` |
+//! | `obb_visibility.csv` (`visible` = 1), else `visible_obbs.csv` | `gt/visible` per frame |
 //! | `calibration.json` (simulator), else the ASE RGB calibration rescaled to the image size | frame calibrations |
 //!
 //! Frame i has the time and pose of data row i of `trajectory.csv`. `instances/` and
@@ -50,6 +51,7 @@ enum Item {
     GlobalPoints,
     Boxes(usize),
     Mesh,
+    Visible(Vec<i64>),
 }
 
 /// Imports an ASE-layout scene folder (see the module docs for the file -> topic mapping).
@@ -216,6 +218,9 @@ pub fn import_ase(
         plan.push(start_ns, prio::SCENE, Item::Boxes(box_sets.len()));
         box_sets.push(boxes);
     }
+    for (t, ids) in read_visibility(src, &traj, &by_row, &mut diag)? {
+        plan.push(t, prio::SCENE, Item::Visible(ids));
+    }
     let mesh = src.join("gt_mesh.ply");
     if mesh.is_file() {
         plan.push(start_ns, prio::SCENE, Item::Mesh);
@@ -329,6 +334,13 @@ pub fn import_ase(
                     grid: None,
                 };
                 sink.write(topics::GT_OBBS, t, &msg)?;
+            }
+            Item::Visible(instance_ids) => {
+                let msg = v1::Visibility {
+                    header: sink.header(topics::GT_VISIBLE, t),
+                    instance_ids,
+                };
+                sink.write(topics::GT_VISIBLE, t, &msg)?;
             }
             Item::Mesh => {
                 let mut msg = read_ply(&mesh)?;
@@ -531,7 +543,7 @@ fn list_indexed(
 }
 
 /// Files read by the ASE importer besides the stream folders.
-const KNOWN_FILES: [&str; 10] = [
+const KNOWN_FILES: [&str; 12] = [
     "trajectory.csv",
     "calibration.json",
     "semidense_points.csv.gz",
@@ -542,7 +554,93 @@ const KNOWN_FILES: [&str; 10] = [
     "object_instances_to_classes.json",
     "gt_mesh.ply",
     "gt_scene_obbs.csv",
+    "obb_visibility.csv",
+    "visible_obbs.csv",
 ];
+
+/// The GT instances visible in each frame, for `gt/visible`: `obb_visibility.csv` (rows with
+/// `visible` = 1; a row names its `frame`, i.e. trajectory row, or its `time_ns`), else
+/// `visible_obbs.csv` (efm3d CSV, one row per visible box and frame time). Every frame of the
+/// trajectory gets a message (empty when nothing is visible); none without either file.
+fn read_visibility(
+    src: &Path,
+    traj: &Trajectory,
+    by_row: &[Option<usize>],
+    diag: &mut Diagnostics,
+) -> Result<Vec<(i64, Vec<i64>)>, ImportError> {
+    let mut per_time: BTreeMap<i64, std::collections::BTreeSet<i64>> = traj
+        .samples
+        .iter()
+        .map(|s| (s.t_ns, Default::default()))
+        .collect();
+    let vis = src.join("obb_visibility.csv");
+    let obbs = src.join("visible_obbs.csv");
+    if vis.is_file() {
+        let mut r = super::csv::CsvReader::open(&vis)?;
+        let c_inst = r.column("instance")?;
+        let c_vis = r.column("visible")?;
+        let c_frame = r.find("frame");
+        let c_time = r.find("time_ns");
+        if c_frame.is_none() && c_time.is_none() {
+            r.column("frame")?;
+        }
+        while r.next_row()? {
+            diag.input(&vis).rows += 1;
+            if r.u64(c_vis)? == 0 {
+                diag.skipped(&vis, "instance seen but not visible", 1);
+                continue;
+            }
+            let t = match c_frame {
+                Some(c) => {
+                    let frame = r.u64(c)?;
+                    let sample = by_row.get(frame as usize).copied().flatten();
+                    match sample {
+                        Some(i) => traj.samples[i].t_ns,
+                        None => {
+                            diag.skip_row(
+                                r.at(c),
+                                "frame without a trajectory row",
+                                format!("frame {frame} has no row in trajectory.csv"),
+                            )?;
+                            continue;
+                        }
+                    }
+                }
+                None => r.i64(c_time.expect("checked above"))?,
+            };
+            let Some(set) = per_time.get_mut(&t) else {
+                diag.skip_row(
+                    r.here(),
+                    "time of no frame",
+                    format!("{t} ns is not the time of a trajectory row"),
+                )?;
+                continue;
+            };
+            set.insert(r.i64(c_inst)?);
+            diag.input(&vis).used += 1;
+        }
+    } else if obbs.is_file() {
+        // The reader counts the rows it read and used.
+        for row in read_obb_csv_with(&obbs, diag)? {
+            let Some(set) = per_time.get_mut(&row.time_ns) else {
+                diag.input(&obbs).used -= 1;
+                diag.skip_row(
+                    Location::line(&obbs, row.line),
+                    "time of no frame",
+                    format!("{} ns is not the time of a trajectory row", row.time_ns),
+                )?;
+                continue;
+            };
+            set.insert(row.obb.instance_id);
+        }
+    } else {
+        return Ok(Vec::new());
+    }
+    Ok(per_time
+        .into_iter()
+        .map(|(t, ids)| (t, ids.into_iter().collect()))
+        .collect())
+}
 
 /// Notes the entries of the scene folder that the import does not read.
 fn note_unused(

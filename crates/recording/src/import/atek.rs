@@ -6,6 +6,7 @@
 //! | `mtd#ts_world_device` at `mtd#capture_timestamps_ns` | the frames' `t_world_device` |
 //! | `msdpd#points_world` (+ stds) per `msdpd#capture_timestamps_ns` | `sensor/points` |
 //! | `gt_data` `efm_gt` boxes, every camera and time | `gt/obbs` (the scene: each instance once, EFM taxonomy) |
+//! | `gt_data` `efm_gt` instances per time, any camera | `gt/visible` per frame time |
 //!
 //! Samples overlap (20 frames with a 10-frame stride): every frame is written once, at its
 //! capture time, in time order. A frame repeated by a later sample is counted; one whose bytes
@@ -61,6 +62,7 @@ enum Item {
     Frame(i64, &'static str),
     Points(i64),
     Boxes,
+    Visible(i64),
 }
 
 /// Everything the samples of a sequence hold, merged over their overlap.
@@ -72,6 +74,8 @@ struct Merged {
     points: BTreeMap<i64, Points>,
     /// Instance id -> the box as first seen.
     objects: BTreeMap<i64, AtekObject>,
+    /// Frame time -> the instances any camera sees then (EFM3D's per-frame GT).
+    visible: BTreeMap<i64, std::collections::BTreeSet<i64>>,
     repeated_frames: u64,
     repeated_poses: u64,
     repeated_points: u64,
@@ -150,6 +154,9 @@ pub fn import_atek(
     if !merged.objects.is_empty() {
         plan.push(start_ns, prio::SCENE, Item::Boxes);
     }
+    for &t in merged.visible.keys() {
+        plan.push(t, prio::SCENE, Item::Visible(t));
+    }
 
     let id = options.recording_id_for(src, ImportKind::Atek);
     let mut sink = Sink::create(out, options.writer.clone(), &id, "atek", src)?;
@@ -201,6 +208,14 @@ pub fn import_atek(
                     );
                 }
                 sink.write(topics::POINTS, t, &msg)?;
+            }
+            Item::Visible(t) => {
+                let ids = merged.visible.remove(&t).unwrap_or_default();
+                let msg = v1::Visibility {
+                    header: sink.header(topics::GT_VISIBLE, t),
+                    instance_ids: ids.into_iter().collect(),
+                };
+                sink.write(topics::GT_VISIBLE, t, &msg)?;
             }
             Item::Boxes => {
                 let boxes = scene_boxes(&merged.objects, &align, src, &mut diag)?;
@@ -377,9 +392,20 @@ fn merge_sample(s: &AtekSample, origin: &str, m: &mut Merged) -> Result<(), Stri
             m.points.insert(*t, points);
         }
     }
+    // Visibility: every main-camera frame of a sample with GT has an entry (ATEK drops samples
+    // with a frame that no camera sees anything in), so frames without one see nothing.
+    if !s.gt.is_empty() {
+        for &t in main_times {
+            m.visible.entry(t).or_default();
+        }
+    }
     for g in &s.gt {
+        let seen = m.visible.entry(g.t_ns).or_default();
         for objects in g.cameras.values() {
             for o in objects {
+                if o.category_name != "other" {
+                    seen.insert(o.instance_id);
+                }
                 m.objects.entry(o.instance_id).or_insert_with(|| o.clone());
             }
         }
