@@ -36,6 +36,40 @@ pub enum MetricsError {
         /// The class names accepted, comma-separated.
         known: String,
     },
+    /// Two names for one class id (efm3d's rule: one name per `sem_id`).
+    #[error("sem_id {sem_id} is named {first} and {second}; a class id has one name")]
+    ClassConflict {
+        /// The class id.
+        sem_id: u32,
+        /// The first name and where it was given.
+        first: String,
+        /// The other name and where.
+        second: String,
+    },
+    /// A taxonomy file that cannot be read.
+    #[error("{}:{line}: {detail}", path.display())]
+    Taxonomy {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line.
+        line: u64,
+        /// What is wrong.
+        detail: String,
+    },
+    /// A file could not be read.
+    #[error("cannot read ({source}): {}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The operating system's reason.
+        source: std::io::Error,
+    },
+    /// Predictions without scores (every `prob` -1): AP ranks detections by score.
+    #[error("{}: every prediction has prob -1 (no probability); AP needs scores", path.display())]
+    NoScores {
+        /// The prediction file.
+        path: PathBuf,
+    },
     /// A box or mesh file could not be read or parsed (the message names file, line and column).
     #[error(transparent)]
     Read(#[from] egovox_recording::import::ImportError),

@@ -10,6 +10,7 @@
 
 #![warn(missing_docs)]
 
+pub mod benchmark;
 pub mod bvh;
 pub mod detection;
 pub mod error;
@@ -26,11 +27,12 @@ pub use detection::{
     pool_matches,
 };
 pub use error::MetricsError;
-pub use io::{BoxRecord, PairedGroups, pair_by_time, read_obb_boxes, read_ply_mesh};
+pub use io::{BoxRecord, PairedGroups, Taxonomy, pair_by_time, read_obb_boxes, read_ply_mesh};
 pub use report::{ClassSummary, DetectionSummary, surface_json, surface_table};
 pub use surface::{
-    DEFAULT_SURFACE_SAMPLES, SurfaceEvalConfig, SurfaceEvaluation, SurfaceMetrics, TriMesh,
-    distances_to_surface, evaluate_surface, sample_surface, surface_metrics,
+    DEFAULT_SURFACE_SAMPLES, SurfaceDistance, SurfaceEvalConfig, SurfaceEvaluation, SurfaceMetrics,
+    TriMesh, distances_to_surface, efm3d_distances, evaluate_surface, sample_surface,
+    surface_metrics,
 };
 
 /// The ASE class names by `sem_id`, the default taxonomy of the box readers.
@@ -41,30 +43,46 @@ pub use egovox_proto::taxonomy::ASE_CLASSES;
 pub struct ObbFileEvaluation {
     /// The metrics.
     pub metrics: DetectionMetrics,
-    /// The JSON-ready summary (ASE class names).
+    /// The JSON-ready summary (class names of the taxonomy used).
     pub summary: DetectionSummary,
+    /// The classes: the given taxonomy, else those the two files name.
+    pub taxonomy: Taxonomy,
     /// Prediction timestamps without GT, skipped.
     pub pred_only_times: Vec<i64>,
     /// GT timestamps without predictions, skipped.
     pub gt_only_times: Vec<i64>,
 }
 
-/// Evaluates an efm3d prediction OBB CSV against a GT one (ASE taxonomy): one group per shared
-/// timestamp, or one group when each file holds a single timestamp (scene level).
+/// Evaluates an efm3d prediction OBB CSV against a GT one: one group per shared timestamp, or
+/// one group when each file holds a single timestamp (scene level). Classes are `sem_id`s; their
+/// names come from `taxonomy` (every row checked against it) or, as efm3d does, from the files
+/// (one name per `sem_id` across both files, a conflict is an error). GT rows may have `prob`
+/// -1; predictions need scores (not all -1).
 pub fn evaluate_obb_files(
     pred: &std::path::Path,
     gt: &std::path::Path,
     config: &DetectionEvalConfig,
+    taxonomy: Option<&Taxonomy>,
 ) -> Result<ObbFileEvaluation, MetricsError> {
-    let pred_boxes = read_obb_boxes(pred, &ASE_CLASSES)?;
-    let gt_boxes = read_obb_boxes(gt, &ASE_CLASSES)?;
+    let gt_boxes = read_obb_boxes(gt, taxonomy)?;
+    let pred_boxes = read_obb_boxes(pred, taxonomy)?;
+    if !pred_boxes.is_empty() && pred_boxes.iter().all(|b| !b.has_score()) {
+        return Err(MetricsError::NoScores {
+            path: pred.to_path_buf(),
+        });
+    }
+    let from_files = Taxonomy::of_records(&[(gt, &gt_boxes), (pred, &pred_boxes)])?;
+    let taxonomy = taxonomy.cloned().unwrap_or(from_files);
     let paired = pair_by_time(&pred_boxes, &gt_boxes);
     let groups: Vec<EvalGroup> = paired.groups.into_iter().map(|(_, g)| g).collect();
     let metrics = evaluate_detections(&groups, config)?;
-    let summary = DetectionSummary::new(&metrics, &ASE_CLASSES);
+    let names = taxonomy.names_by_id();
+    let names: Vec<&str> = names.iter().map(String::as_str).collect();
+    let summary = DetectionSummary::new(&metrics, &names);
     Ok(ObbFileEvaluation {
         metrics,
         summary,
+        taxonomy,
         pred_only_times: paired.pred_only_times,
         gt_only_times: paired.gt_only_times,
     })

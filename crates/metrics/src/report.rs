@@ -133,6 +133,7 @@ pub fn surface_table(m: &SurfaceMetrics) -> String {
     for (name, v) in rows {
         let _ = writeln!(s, "{name:<28} {v:.4}");
     }
+    let _ = writeln!(s, "{:<28} {}", "distance", m.distance.name());
     s
 }
 
@@ -150,10 +151,11 @@ mod tests {
             fscore: 0.0,
             prec_1cm: 0.0,
             recal_1cm: 1.0,
+            distance: crate::surface::SurfaceDistance::Exact,
         };
         assert_eq!(
             surface_json(&m),
-            r#"{"acc":0.5,"comp":1.0,"prec":0.25,"recal":0.125,"fscore":0.0,"prec_1cm":0.0,"recal_1cm":1.0}"#
+            r#"{"acc":0.5,"comp":1.0,"prec":0.25,"recal":0.125,"fscore":0.0,"prec_1cm":0.0,"recal_1cm":1.0,"distance":"exact"}"#
         );
         let d = DetectionSummary {
             map: Some(0.5),

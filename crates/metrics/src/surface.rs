@@ -3,7 +3,7 @@
 //! accuracy (mean predicted -> GT distance), completeness (mean GT -> predicted), and the
 //! fractions of samples closer than 5 cm and 1 cm (precision, recall) with the 5 cm F-score.
 
-use nalgebra::Point3;
+use nalgebra::{Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -167,6 +167,109 @@ pub fn distances_to_surface(points: &[Point3<f64>], bvh: &TriangleBvh) -> Vec<f6
     points.par_iter().map(|p| bvh.distance(p)).collect()
 }
 
+/// How the distance of a sample to a mesh is measured.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SurfaceDistance {
+    /// The exact point-to-triangle distance (closest point of the surface, through a BVH).
+    #[default]
+    Exact,
+    /// efm3d's `eval_mesh_to_mesh` convention: the plane distance to the nearest triangle the
+    /// point projects into (all three barycentric coordinates in [0, 1]), over every triangle;
+    /// the distance to the nearest vertex when it projects into none. Never below the exact
+    /// distance; use it to set a table beside one made by efm3d's own code.
+    Efm3d,
+}
+
+impl SurfaceDistance {
+    /// `exact` or `efm3d`.
+    pub fn name(self) -> &'static str {
+        match self {
+            SurfaceDistance::Exact => "exact",
+            SurfaceDistance::Efm3d => "efm3d",
+        }
+    }
+}
+
+impl std::str::FromStr for SurfaceDistance {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "exact" => Ok(SurfaceDistance::Exact),
+            "efm3d" => Ok(SurfaceDistance::Efm3d),
+            other => Err(format!("unknown distance `{other}` (exact, efm3d)")),
+        }
+    }
+}
+
+/// Per point, efm3d's approximate distance to `mesh` ([`SurfaceDistance::Efm3d`]).
+pub fn efm3d_distances(points: &[Point3<f64>], mesh: &TriMesh) -> Vec<f64> {
+    // Per triangle: v0, the edges u = v1 - v0 and v = v2 - v0, n = u x v and 1 / |n|^2.
+    struct Tri {
+        v0: Vector3<f64>,
+        u: Vector3<f64>,
+        v: Vector3<f64>,
+        n: Vector3<f64>,
+        inv_nn: f64,
+    }
+    let tris: Vec<Tri> = (0..mesh.triangles().len())
+        .map(|i| {
+            let [a, b, c] = mesh.triangle(i);
+            let (u, v) = (b - a, c - a);
+            let n = u.cross(&v);
+            Tri {
+                v0: a.coords,
+                u,
+                v,
+                n,
+                inv_nn: 1.0 / n.norm_squared(),
+            }
+        })
+        .collect();
+    let mut used = vec![false; mesh.vertices().len()];
+    for t in mesh.triangles() {
+        for &i in t {
+            used[i as usize] = true;
+        }
+    }
+    let verts: Vec<Vector3<f64>> = mesh
+        .vertices()
+        .iter()
+        .zip(&used)
+        .filter(|(_, u)| **u)
+        .map(|(p, _)| p.coords)
+        .collect();
+    points
+        .par_iter()
+        .map(|p| {
+            let p = p.coords;
+            let mut plane = f64::INFINITY;
+            for t in &tris {
+                let w = p - t.v0;
+                let gamma = t.u.cross(&w).dot(&t.n) * t.inv_nn;
+                let beta = w.cross(&t.v).dot(&t.n) * t.inv_nn;
+                let alpha = 1.0 - beta - gamma;
+                // A degenerate triangle gives NaN here and never counts, as in efm3d.
+                if (0.0..=1.0).contains(&alpha)
+                    && (0.0..=1.0).contains(&beta)
+                    && (0.0..=1.0).contains(&gamma)
+                {
+                    let d = (t.n.dot(&w) * t.inv_nn.sqrt()).abs();
+                    plane = plane.min(d);
+                }
+            }
+            if plane.is_finite() {
+                plane
+            } else {
+                verts
+                    .iter()
+                    .map(|v| (p - v).norm())
+                    .fold(f64::INFINITY, f64::min)
+            }
+        })
+        .collect()
+}
+
 /// Settings of [`evaluate_surface`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct SurfaceEvalConfig {
@@ -178,6 +281,8 @@ pub struct SurfaceEvalConfig {
     pub threshold_m: f64,
     /// Finer threshold of `prec_1cm` / `recal_1cm` (default 0.01 m).
     pub fine_threshold_m: f64,
+    /// How sample-to-mesh distances are measured (default exact).
+    pub distance: SurfaceDistance,
 }
 
 impl Default for SurfaceEvalConfig {
@@ -187,6 +292,7 @@ impl Default for SurfaceEvalConfig {
             seed: 0,
             threshold_m: 0.05,
             fine_threshold_m: 0.01,
+            distance: SurfaceDistance::Exact,
         }
     }
 }
@@ -208,6 +314,8 @@ pub struct SurfaceMetrics {
     pub prec_1cm: f64,
     /// Recall at the fine threshold (1 cm).
     pub recal_1cm: f64,
+    /// The distance the numbers were measured with.
+    pub distance: SurfaceDistance,
 }
 
 /// Metrics with the samples and per-sample distances they came from.
@@ -243,9 +351,20 @@ pub fn evaluate_surface(
     }
     let pred_samples = sample_surface(pred, config.samples, config.seed);
     let gt_samples = sample_surface(gt, config.samples, config.seed);
-    let (gt_bvh, pred_bvh) = rayon::join(|| TriangleBvh::build(gt), || TriangleBvh::build(pred));
-    let pred_to_gt_m = distances_to_surface(&pred_samples, &gt_bvh);
-    let gt_to_pred_m = distances_to_surface(&gt_samples, &pred_bvh);
+    let (pred_to_gt_m, gt_to_pred_m) = match config.distance {
+        SurfaceDistance::Exact => {
+            let (gt_bvh, pred_bvh) =
+                rayon::join(|| TriangleBvh::build(gt), || TriangleBvh::build(pred));
+            (
+                distances_to_surface(&pred_samples, &gt_bvh),
+                distances_to_surface(&gt_samples, &pred_bvh),
+            )
+        }
+        SurfaceDistance::Efm3d => (
+            efm3d_distances(&pred_samples, gt),
+            efm3d_distances(&gt_samples, pred),
+        ),
+    };
     let metrics = surface_metrics(&pred_to_gt_m, &gt_to_pred_m, config);
     Ok(SurfaceEvaluation {
         metrics,
@@ -280,12 +399,47 @@ pub fn surface_metrics(
         },
         prec_1cm: below(pred_to_gt_m, config.fine_threshold_m),
         recal_1cm: below(gt_to_pred_m, config.fine_threshold_m),
+        distance: config.distance,
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn efm3d_distance_is_the_plane_of_a_projecting_triangle_else_a_vertex() {
+        // The unit square z = 0 as two triangles.
+        let sq = square(0.0);
+        let pts = [
+            Point3::new(0.25, 0.25, 0.3), // above the square: plane distance
+            Point3::new(1.5, 0.5, 0.0),   // beside an edge, projects into nothing: nearest vertex
+            Point3::new(0.5, 0.5, -2.0),  // below: unsigned
+        ];
+        let d = efm3d_distances(&pts, &sq);
+        assert!((d[0] - 0.3).abs() < 1e-12);
+        assert!((d[1] - (0.25f64 + 0.25).sqrt()).abs() < 1e-12, "{}", d[1]);
+        assert!((d[2] - 2.0).abs() < 1e-12);
+        // The exact distance of the second point is to the edge: 0.5.
+        let bvh = TriangleBvh::build(&sq);
+        let exact = distances_to_surface(&pts, &bvh);
+        assert!((exact[1] - 0.5).abs() < 1e-12);
+        for (e, a) in exact.iter().zip(&d) {
+            assert!(
+                a + 1e-12 >= *e,
+                "efm3d's distance is never below the exact one"
+            );
+        }
+        // Whole evaluations say which distance they used.
+        let cfg = SurfaceEvalConfig {
+            samples: 200,
+            distance: SurfaceDistance::Efm3d,
+            ..Default::default()
+        };
+        let e = evaluate_surface(&square(0.02), &sq, &cfg).unwrap();
+        assert_eq!(e.metrics.distance, SurfaceDistance::Efm3d);
+        assert!((e.metrics.acc - 0.02).abs() < 1e-9, "{}", e.metrics.acc);
+    }
 
     fn square(z: f64) -> TriMesh {
         TriMesh::new(

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use egovox_metrics::{
-    ASE_CLASSES, DetectionEvalConfig, SurfaceEvalConfig, evaluate_obb_files, evaluate_ply_files,
+    DetectionEvalConfig, SurfaceEvalConfig, Taxonomy, evaluate_obb_files, evaluate_ply_files,
     pair_by_time, read_obb_boxes, read_ply_mesh,
 };
 use egovox_recording::import::OBB_CSV_HEADER;
@@ -30,7 +30,9 @@ fn obb_csv_errors_name_file_and_line() {
     let dir = tempfile::tempdir().unwrap();
     let header = OBB_CSV_HEADER.replace(",prob", "");
     let p = write(dir.path(), "noprob.csv", &header, &[]);
-    let e = read_obb_boxes(&p, &ASE_CLASSES).unwrap_err().to_string();
+    let e = read_obb_boxes(&p, Some(&Taxonomy::ase()))
+        .unwrap_err()
+        .to_string();
     assert!(
         e.contains("noprob.csv") && e.contains("missing column `prob`"),
         "{e}"
@@ -46,7 +48,9 @@ fn obb_csv_errors_name_file_and_line() {
             row(0, 2.0, "unicorn", 3, 0.9),
         ],
     );
-    let e = read_obb_boxes(&p, &ASE_CLASSES).unwrap_err().to_string();
+    let e = read_obb_boxes(&p, Some(&Taxonomy::ase()))
+        .unwrap_err()
+        .to_string();
     // Line 4: the header, one box, a blank line, then the bad row.
     assert!(e.starts_with("line 4: unknown class name `unicorn`"), "{e}");
     assert!(e.ends_with("unicorn.csv"), "{e}");
@@ -57,7 +61,9 @@ fn obb_csv_errors_name_file_and_line() {
         OBB_CSV_HEADER,
         &[row(0, 0.0, "chair", 3, 0.9).replace(",0,0,1,", ",zero,0,1,")],
     );
-    let e = read_obb_boxes(&p, &ASE_CLASSES).unwrap_err().to_string();
+    let e = read_obb_boxes(&p, Some(&Taxonomy::ase()))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("bad.csv:2"), "{e}");
 }
 
@@ -73,7 +79,7 @@ fn class_names_resolve_case_insensitively() {
             row(5, 2.0, "window", 28, 1.0),
         ],
     );
-    let b = read_obb_boxes(&p, &ASE_CLASSES).unwrap();
+    let b = read_obb_boxes(&p, Some(&Taxonomy::ase())).unwrap();
     assert_eq!(
         b.iter().map(|r| r.class_id).collect::<Vec<_>>(),
         vec![21, 28]
@@ -102,7 +108,7 @@ fn scene_and_snippet_files_pair_by_time() {
         OBB_CSV_HEADER,
         &[row(0, 0.0, "chair", 3, 1.0), row(0, 5.0, "sofa", 1, 1.0)],
     );
-    let r = evaluate_obb_files(&pred, &gt, &DetectionEvalConfig::default()).unwrap();
+    let r = evaluate_obb_files(&pred, &gt, &DetectionEvalConfig::default(), None).unwrap();
     assert_eq!(r.metrics.num_groups, 1);
     assert_eq!(
         r.summary.to_json(),
@@ -121,7 +127,7 @@ fn scene_and_snippet_files_pair_by_time() {
                 row(3, 0.0, "chair", 3, 0.9),
             ],
         ),
-        &ASE_CLASSES,
+        Some(&Taxonomy::ase()),
     )
     .unwrap();
     let gt_b = read_obb_boxes(
@@ -135,7 +141,7 @@ fn scene_and_snippet_files_pair_by_time() {
                 row(4, 0.0, "chair", 3, 1.0),
             ],
         ),
-        &ASE_CLASSES,
+        Some(&Taxonomy::ase()),
     )
     .unwrap();
     let p = pair_by_time(&pred_b, &gt_b);
@@ -204,4 +210,77 @@ fn ply_files_evaluate() {
         "{m:?}"
     );
     assert_eq!((m.prec, m.recal, m.prec_1cm), (1.0, 1.0, 0.0));
+}
+
+#[test]
+fn efm3d_files_prob_minus_one_and_classes_from_the_files() {
+    let dir = tempfile::tempdir().unwrap();
+    // GT as efm3d's reader and mappers mark it: prob -1; a class outside the ASE taxonomy.
+    let gt = write(
+        dir.path(),
+        "gt.csv",
+        OBB_CSV_HEADER,
+        &[
+            row(-1, 0.0, "chair", 3, -1.0),
+            row(-1, 5.0, "bookcase", 40, -1.0),
+        ],
+    );
+    let pred = write(
+        dir.path(),
+        "pred.csv",
+        OBB_CSV_HEADER,
+        &[
+            row(-1, 0.0, "chair", 3, 0.9),
+            row(-1, 5.0, "bookcase", 40, 0.7),
+        ],
+    );
+    let r = evaluate_obb_files(&pred, &gt, &DetectionEvalConfig::default(), None).unwrap();
+    assert_eq!(r.metrics.map, Some(1.0));
+    assert_eq!(r.taxonomy.name(40), Some("bookcase"));
+    assert!(r.summary.per_class.contains_key("bookcase"));
+    let gt_rows = read_obb_boxes(&gt, None).unwrap();
+    assert!(gt_rows.iter().all(|b| !b.has_score()));
+
+    // Against the ASE taxonomy the unknown class is an error naming file and line.
+    let e = evaluate_obb_files(
+        &pred,
+        &gt,
+        &DetectionEvalConfig::default(),
+        Some(&Taxonomy::ase()),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("`bookcase`") && e.contains("gt.csv"), "{e}");
+
+    // A taxonomy file in efm3d's format.
+    let tax = dir.path().join("tax.csv");
+    std::fs::write(&tax, "sem_name,sem_id\nchair,3\nbookcase,40\n").unwrap();
+    let t = Taxonomy::read_csv(&tax).unwrap();
+    assert_eq!(t.len(), 2);
+    let r = evaluate_obb_files(&pred, &gt, &DetectionEvalConfig::default(), Some(&t)).unwrap();
+    assert_eq!(r.metrics.map, Some(1.0));
+
+    // One name per sem_id across both files.
+    let clash = write(
+        dir.path(),
+        "clash.csv",
+        OBB_CSV_HEADER,
+        &[row(-1, 0.0, "stool", 3, 0.9)],
+    );
+    let e = evaluate_obb_files(&clash, &gt, &DetectionEvalConfig::default(), None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("sem_id 3")
+            && e.contains("`chair`")
+            && e.contains("`stool`")
+            && e.contains("clash.csv:2"),
+        "{e}"
+    );
+
+    // Predictions need scores.
+    let e = evaluate_obb_files(&gt, &gt, &DetectionEvalConfig::default(), None)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("prob -1"), "{e}");
 }

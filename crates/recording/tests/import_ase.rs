@@ -331,7 +331,7 @@ fn simulator_layout_imports_slam_obbs_mesh_and_observations() {
         "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n",
     )
     .unwrap();
-    std::fs::write(src.join("visible_obbs.csv"), "x\n").unwrap();
+    std::fs::write(src.join("notes.txt"), "x\n").unwrap();
 
     let out = dir.path().join("sim.mcap");
     let report = import_ase(&src, &out, &ImportOptions::default()).unwrap();
@@ -348,7 +348,7 @@ fn simulator_layout_imports_slam_obbs_mesh_and_observations() {
         assert_eq!(report.count(topic), n, "{topic}: {text}");
     }
     assert!(
-        report.notes.iter().any(|n| n.contains("visible_obbs.csv")),
+        report.notes.iter().any(|n| n.contains("notes.txt")),
         "{text}"
     );
     let topics = by_topic(&out);

@@ -177,6 +177,7 @@ pub async fn run(b: ValBench) -> anyhow::Result<()> {
                 } else {
                     SurfaceArg::Occupancy
                 },
+                surface_distance: Default::default(),
                 no_model: *v == Variant::GtDepth,
                 model: b.model.clone(),
                 stride: 0.5,

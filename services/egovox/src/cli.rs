@@ -47,6 +47,13 @@ pub enum Command {
     Run(PipelineArgs),
     /// Run the pipeline on the shipped recording with a live progress line and a final summary.
     Demo(PipelineArgs),
+    /// efm3d's infer.py: import any Aria input (VRS + MPS, ATEK shards, ASE/ADT folder) or take a
+    /// recording, and run the demo graph over it in lockstep into an output folder.
+    Infer(Box<crate::infer_cmd::InferArgs>),
+    /// efm3d's eval.py: every sequence of a downloaded dataset (ASE as ATEK shards + meshes)
+    /// through the graph in lockstep, per-sequence JSON and the paper's tables (resumable,
+    /// shardable; `merge` joins shards).
+    Benchmark(Box<crate::benchmark_cmd::BenchmarkArgs>),
     /// Loop a recording through the whole pipeline for a set time, sampling RSS, CPU, per-stage
     /// latency and drops; writes DIR/soak.json and DIR/soak.png.
     Soak(Box<crate::soak::SoakArgs>),
@@ -508,6 +515,10 @@ pub struct PipelineArgs {
     /// (TSDF), or nothing.
     #[arg(long, value_enum, default_value = "occupancy")]
     pub surface: SurfaceArg,
+    /// Sample-to-mesh distance of the surface metrics: `exact` or `efm3d` (efm3d eval.py's
+    /// approximation, for tables beside efm3d's own).
+    #[arg(long, default_value = "exact")]
+    pub surface_distance: egovox_metrics::SurfaceDistance,
     /// Run without the model (no lifter, detector, occupancy or tracker).
     #[arg(long)]
     pub no_model: bool,

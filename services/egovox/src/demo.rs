@@ -63,6 +63,8 @@ pub struct GraphOptions {
     /// Where the run's files go when the command line names no `--out`.
     pub default_out: Option<PathBuf>,
     pub monitor: Option<Monitor>,
+    /// Replay only up to this many seconds after the recording's start.
+    pub end_s: Option<f64>,
 }
 
 /// `egovox run` / `egovox demo`: runs the graph and prints its summary.
@@ -274,6 +276,10 @@ pub async fn run_graph(
             out_dir: Some(out_dir.clone()),
             upstreams: ends,
             stop_on_eos: true,
+            surface: egovox_metrics::SurfaceEvalConfig {
+                distance: args.surface_distance,
+                ..Default::default()
+            },
             ..Default::default()
         };
         sinks.push("evaluator".to_string());
@@ -302,6 +308,7 @@ pub async fn run_graph(
         rate: args.rate,
         pace: args.pace,
         looping: opts.looping,
+        end_s: opts.end_s,
         wait_for: sinks,
         // A lockstep stall is an error after this long without progress from the sinks. The
         // released variants spend tens of seconds per snippet on a CPU (docs/BENCHMARKS.md), so
@@ -489,12 +496,19 @@ pub async fn run_graph(
         serde_json::json!(format!("{:?}", args.pace).to_lowercase()),
     );
     runtime.insert("rate".into(), serde_json::json!(args.rate));
-    let report = egovox_evaluator::report_json(
+    runtime.insert(
+        "evaluated_snippets".into(),
+        serde_json::json!(eval.snippets),
+    );
+    let mut report = egovox_evaluator::report_json(
         &eval.snippet_metrics,
         &eval.sequence_metrics,
         &eval.surface,
         serde_json::Value::Object(runtime),
     );
+    // Which snippet-level GT rule the evaluator applied (the recording decides).
+    report["detection"]["snippet_ground_truth"] =
+        eval.report["detection"]["snippet_ground_truth"].clone();
     let files =
         egovox_evaluator::write_report(&out_dir, &report, &eval.snippet_metrics, &eval.surface)?;
     if !quiet {

@@ -1,9 +1,11 @@
 //! `egovox eval`: the EFM3D benchmark metrics of files, through egovox-metrics.
 //!
-//! * `egovox eval obbs --pred P.csv --gt G.csv [--json]`: 3D detection mAP of efm3d OBB CSVs
-//!   (one group per shared timestamp, or one group for scene-level files with one timestamp).
-//! * `egovox eval mesh --pred P.ply --gt G.ply [--samples N] [--seed S] [--json]`: accuracy,
-//!   completeness, precision/recall at 5 cm and 1 cm and F-score of two meshes (metres).
+//! * `egovox eval obbs --pred P.csv --gt G.csv [--taxonomy T.csv] [--json]`: 3D detection mAP of
+//!   efm3d OBB CSVs (one group per shared timestamp, or one group for scene-level files with one
+//!   timestamp); classes are `sem_id`s named by the files (efm3d's rule) or by `--taxonomy`.
+//! * `egovox eval mesh --pred P.ply --gt G.ply [--samples N] [--seed S] [--distance exact|efm3d]
+//!   [--json]`: accuracy, completeness, precision/recall at 5 cm and 1 cm and F-score of two
+//!   meshes (metres), with exact distances or efm3d's approximation; the output names which.
 //!
 //! * `egovox eval snippets --config C --model M --data DIR [--count N] [--per-scene K]
 //!   [--no-points] [--no-free-space] [--json]`: snippet-level detection mAP of a cpu EVL model
@@ -15,8 +17,8 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use egovox_metrics::{
-    DEFAULT_SURFACE_SAMPLES, DetectionEvalConfig, SurfaceEvalConfig, evaluate_obb_files,
-    evaluate_ply_files, surface_json, surface_table,
+    DEFAULT_SURFACE_SAMPLES, DetectionEvalConfig, SurfaceDistance, SurfaceEvalConfig, Taxonomy,
+    evaluate_obb_files, evaluate_ply_files, surface_json, surface_table,
 };
 
 /// Flags of `egovox eval`.
@@ -34,9 +36,14 @@ pub enum EvalCommand {
         /// Predicted boxes (snippet_obbs.csv or tracked_scene_obbs.csv).
         #[arg(long)]
         pred: PathBuf,
-        /// GT boxes (gt_obbs.csv or gt_scene_obbs.csv).
+        /// GT boxes (gt_obbs.csv or gt_scene_obbs.csv; `prob` -1 allowed).
         #[arg(long)]
         gt: PathBuf,
+        /// Check every row's `sem_id` and `name` against efm3d's taxonomy CSV (`sem_name,sem_id`,
+        /// e.g. ase_sem_name_to_id.csv); default: the classes the two files name (one name per
+        /// sem_id, a conflict is an error).
+        #[arg(long)]
+        taxonomy: Option<PathBuf>,
         /// Print one line of JSON instead of a table.
         #[arg(long)]
         json: bool,
@@ -55,6 +62,11 @@ pub enum EvalCommand {
         /// Seed of the sampling.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Sample-to-mesh distance: `exact` (closest point of the surface) or `efm3d` (efm3d's
+        /// eval.py: plane distance of the nearest triangle a sample projects into, else the
+        /// nearest vertex; efm3d samples 1000 points per mesh).
+        #[arg(long, default_value = "exact")]
+        distance: SurfaceDistance,
         /// Print one line of JSON instead of a table.
         #[arg(long)]
         json: bool,
@@ -169,10 +181,25 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             det_thresh,
             json,
         )?,
-        EvalCommand::Obbs { pred, gt, json } => {
-            let r = evaluate_obb_files(&pred, &gt, &DetectionEvalConfig::default()).with_context(
-                || format!("evaluating {} against {}", pred.display(), gt.display()),
-            )?;
+        EvalCommand::Obbs {
+            pred,
+            gt,
+            taxonomy,
+            json,
+        } => {
+            let taxonomy = taxonomy
+                .map(|t| {
+                    Taxonomy::read_csv(&t)
+                        .with_context(|| format!("reading the taxonomy {}", t.display()))
+                })
+                .transpose()?;
+            let r = evaluate_obb_files(
+                &pred,
+                &gt,
+                &DetectionEvalConfig::default(),
+                taxonomy.as_ref(),
+            )
+            .with_context(|| format!("evaluating {} against {}", pred.display(), gt.display()))?;
             if !r.pred_only_times.is_empty() || !r.gt_only_times.is_empty() {
                 tracing::warn!(
                     pred_only = r.pred_only_times.len(),
@@ -192,11 +219,13 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             gt,
             samples,
             seed,
+            distance,
             json,
         } => {
             let config = SurfaceEvalConfig {
                 samples,
                 seed,
+                distance,
                 ..Default::default()
             };
             let e = evaluate_ply_files(&pred, &gt, &config).with_context(|| {

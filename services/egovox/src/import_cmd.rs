@@ -100,6 +100,9 @@ pub struct ImportArgs {
     /// Folder holding vrs_export.py (default $EGOVOX_TOOLS_DIR or the source tree's tools/).
     #[arg(long)]
     pub tools_dir: Option<PathBuf>,
+    /// GT mesh (PLY) for gt/mesh, for sources without one (ATEK: ase_mesh/scene_ply_<id>.ply).
+    #[arg(long)]
+    pub gt_mesh: Option<PathBuf>,
     /// Also write the import report as JSON to this file.
     #[arg(long)]
     pub report_json: Option<PathBuf>,
@@ -156,6 +159,7 @@ pub fn run(args: ImportArgs) -> anyhow::Result<()> {
             compression_level: args.zstd_level,
             ..Default::default()
         },
+        gt_mesh: args.gt_mesh.clone(),
     };
     let kind: ImportKind = args.kind.into();
     let report = import::import(kind, &args.src, &args.out, &options).with_context(|| {

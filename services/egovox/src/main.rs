@@ -5,11 +5,13 @@
 
 mod bench;
 mod bench_val;
+mod benchmark_cmd;
 mod cli;
 mod demo;
 mod eval_cmd;
 mod heap;
 mod import_cmd;
+mod infer_cmd;
 mod model_cmd;
 mod sim_cmd;
 mod soak;
@@ -100,6 +102,8 @@ async fn dispatch(cmd: Command) -> anyhow::Result<()> {
         }
         Command::Run(a) => demo::run_pipeline(a, false).await,
         Command::Demo(a) => demo::run_pipeline(a, true).await,
+        Command::Infer(a) => infer_cmd::run(*a).await,
+        Command::Benchmark(a) => benchmark_cmd::run(*a).await,
         Command::Soak(a) => soak::run(*a).await,
         Command::MakeRecording {
             out,

@@ -444,6 +444,7 @@ pub async fn run(args: SoakArgs) -> anyhow::Result<()> {
         record_topics: Some(args.record_topics.clone()),
         default_out: Some(out.clone()),
         monitor: Some(monitor),
+        end_s: None,
     };
     let started = Instant::now();
     let report = crate::demo::run_graph(pipeline, opts).await?;

@@ -198,9 +198,26 @@ pub fn report_markdown(report: &serde_json::Value) -> String {
         g("recal"),
         g("fscore")
     ));
+    if let Some(d) = m["distance"].as_str() {
+        s.push_str(&format!("\nSample-to-mesh distance: {d}.\n"));
+    }
+    if let Some(rule) = report["detection"]["snippet_ground_truth"].as_str() {
+        s.push_str(&format!(
+            "\nSnippet-level GT: {}.\n",
+            match rule {
+                "visible" => "boxes visible in a frame of the snippet (gt/visible), centre in its grid",
+                _ => "every GT box whose centre is in the snippet's grid (the recording has no gt/visible)",
+            }
+        ));
+    }
     if let Some(rt) = report["runtime"].as_object() {
         s.push_str("\n## Runtime\n\n| key | value |\n|---|---|\n");
         for (k, v) in rt {
+            // Rounded for reading; report.json keeps every digit.
+            let v = match v.as_f64() {
+                Some(x) if v.is_f64() => format!("{x:.3}"),
+                _ => v.to_string(),
+            };
             s.push_str(&format!("| {k} | {v} |\n"));
         }
     }

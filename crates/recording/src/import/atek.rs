@@ -4,9 +4,10 @@
 //! |---|---|
 //! | `mfcd#<cam>+images_{i}.jpeg` + the camera's calibration tensors | `sensor/<stream>/frame` (JPEG bytes kept as-is) |
 //! | `mtd#ts_world_device` at `mtd#capture_timestamps_ns` | the frames' `t_world_device` |
-//! | `msdpd#points_world` (+ stds) per `msdpd#capture_timestamps_ns` | `sensor/points` |
+//! | `msdpd#points_world` (+ stds) per `msdpd#capture_timestamps_ns` | `sensor/points` (EFM3D filter, repeats once) |
 //! | `gt_data` `efm_gt` boxes, every camera and time | `gt/obbs` (the scene: each instance once, EFM taxonomy) |
 //! | `gt_data` `efm_gt` instances per time, any camera | `gt/visible` per frame time |
+//! | `--gt-mesh` PLY (the ASE eval mesh of the sequence), when given | `gt/mesh` |
 //!
 //! Samples overlap (20 frames with a 10-frame stride): every frame is written once, at its
 //! capture time, in time order. A frame repeated by a later sample is counted; one whose bytes
@@ -33,6 +34,7 @@ use nalgebra::{Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3
 
 use super::calib;
 use super::error::{ImportError, Location};
+use super::points::{EFM3D_MAX_DIST_STD, EFM3D_MAX_INV_DIST_STD};
 use super::report::{Diagnostics, ImportReport};
 use super::sink::{Plan, Sink, prio, stream_rank};
 use super::taxonomy::{self, AtekClass};
@@ -63,6 +65,7 @@ enum Item {
     Points(i64),
     Boxes,
     Visible(i64),
+    Mesh,
 }
 
 /// Everything the samples of a sequence hold, merged over their overlap.
@@ -81,6 +84,8 @@ struct Merged {
     repeated_points: u64,
     snapped_poses: u64,
     duplicate_points: u64,
+    /// Points removed by EFM3D's filter (`inv_dist_std` <= 0.005, `dist_std` <= 0.05).
+    filtered_points: u64,
     non_finite_points: u64,
     sequence_names: Vec<String>,
 }
@@ -157,6 +162,15 @@ pub fn import_atek(
     for &t in merged.visible.keys() {
         plan.push(t, prio::SCENE, Item::Visible(t));
     }
+    if let Some(mesh) = &options.gt_mesh {
+        if !mesh.is_file() {
+            return Err(ImportError::MissingFile {
+                path: mesh.clone(),
+                what: "the GT mesh (--gt-mesh)".into(),
+            });
+        }
+        plan.push(start_ns, prio::SCENE, Item::Mesh);
+    }
 
     let id = options.recording_id_for(src, ImportKind::Atek);
     let mut sink = Sink::create(out, options.writer.clone(), &id, "atek", src)?;
@@ -208,6 +222,14 @@ pub fn import_atek(
                     );
                 }
                 sink.write(topics::POINTS, t, &msg)?;
+            }
+            Item::Mesh => {
+                let path = options.gt_mesh.as_ref().expect("planned with a mesh");
+                let mut msg = super::ply::read_ply(path)?;
+                diag.input(path).rows += 1;
+                diag.input(path).used += 1;
+                msg.header = sink.header(topics::GT_MESH, t);
+                sink.write(topics::GT_MESH, t, &msg)?;
             }
             Item::Visible(t) => {
                 let ids = merged.visible.remove(&t).unwrap_or_default();
@@ -387,8 +409,9 @@ fn merge_sample(s: &AtekSample, origin: &str, m: &mut Merged) -> Result<(), Stri
                 m.repeated_points += 1;
                 continue;
             }
-            let (points, dups) = distinct_points(f);
+            let (points, dups, filtered) = distinct_points(f);
             m.duplicate_points += dups;
+            m.filtered_points += filtered;
             m.points.insert(*t, points);
         }
     }
@@ -413,18 +436,25 @@ fn merge_sample(s: &AtekSample, origin: &str, m: &mut Merged) -> Result<(), Stri
     Ok(())
 }
 
-/// A frame's points without the exact repeats (ATEK lists a point seen by both SLAM cameras
-/// twice), and how many repeats there were.
-fn distinct_points(f: &egovox_aria::atek::AtekPoints) -> (Points, u64) {
+/// A frame's points that pass EFM3D's filter (as every importer applies it), without the exact
+/// repeats (ATEK lists a point seen by both SLAM cameras twice); and how many repeats and
+/// filtered points there were.
+fn distinct_points(f: &egovox_aria::atek::AtekPoints) -> (Points, u64, u64) {
     let mut seen = std::collections::HashSet::with_capacity(f.xyz_world.len());
     let mut p = Points {
         xyz: Vec::with_capacity(f.xyz_world.len()),
         dist_std: Vec::with_capacity(f.xyz_world.len()),
         inv_dist_std: Vec::with_capacity(f.xyz_world.len()),
     };
-    let mut dups = 0;
+    let (mut dups, mut filtered) = (0, 0);
     for i in 0..f.xyz_world.len() {
         let x = f.xyz_world[i];
+        if !(f64::from(f.inv_dist_std[i]) <= EFM3D_MAX_INV_DIST_STD
+            && f64::from(f.dist_std[i]) <= EFM3D_MAX_DIST_STD)
+        {
+            filtered += 1;
+            continue;
+        }
         let key = (
             x.map(f32::to_bits),
             f.dist_std[i].to_bits(),
@@ -438,7 +468,7 @@ fn distinct_points(f: &egovox_aria::atek::AtekPoints) -> (Points, u64) {
         p.dist_std.push(f.dist_std[i]);
         p.inv_dist_std.push(f.inv_dist_std[i]);
     }
-    (p, dups)
+    (p, dups, filtered)
 }
 
 /// The `sensor/points` message of a frame: at most `cap` points, the most certain ones
@@ -562,6 +592,10 @@ fn summarise(m: &Merged, diag: &mut Diagnostics) {
             m.duplicate_points
         ));
     }
+    diag.note(format!(
+        "{} points removed by the EFM3D filter (inv_dist_std <= 0.005, dist_std <= 0.05)",
+        m.filtered_points
+    ));
     if m.non_finite_points > 0 {
         diag.note(format!(
             "{} points with a non-finite coordinate left out",

@@ -142,6 +142,9 @@ pub struct ImportOptions {
     pub python: PythonConfig,
     /// Output layout (the recording id above replaces the one here).
     pub writer: WriterOptions,
+    /// A GT mesh (PLY) for `gt/mesh` where the source has none of its own (ATEK shards: the
+    /// ASE eval mesh `scene_ply_<id>.ply`).
+    pub gt_mesh: Option<PathBuf>,
 }
 
 impl Default for ImportOptions {
@@ -165,6 +168,7 @@ impl Default for ImportOptions {
             pose_only_frames: true,
             python: PythonConfig::default(),
             writer: WriterOptions::default(),
+            gt_mesh: None,
         }
     }
 }

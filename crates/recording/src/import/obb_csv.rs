@@ -28,6 +28,9 @@ pub struct ObbRow {
     pub time_ns: i64,
     /// 1-based line of the row in its file (for error messages of later checks).
     pub line: u64,
+    /// `prob`; None for efm3d's -1, which marks a box without a probability (ground truth,
+    /// mapper output). The box's `probability` is then 1.
+    pub prob: Option<f32>,
     /// The box.
     pub obb: v1::OrientedBox,
 }
@@ -102,6 +105,12 @@ pub(crate) fn read_obb_csv_with(
             }
         }
         let prob = r.f64(cols[14])? as f32;
+        // efm3d writes -1 for a box without a probability.
+        let (prob, stored) = if prob == -1.0 {
+            (None, 1.0)
+        } else {
+            (Some(prob), prob)
+        };
         let obb = v1::OrientedBox {
             t_world_object: Some(v1::Pose {
                 qw: v[3],
@@ -121,14 +130,19 @@ pub(crate) fn read_obb_csv_with(
                 .map_err(|_| ImportError::parse(r.at(cols[13]), "sem_id does not fit in i32"))?,
             class_name: r.str(cols[11]).to_string(),
             instance_id: r.i64(cols[12])?,
-            probability: prob,
+            probability: stored,
             class_probs: Vec::new(),
         };
         if let Err(e) = obb.to_obb() {
             diag.skip_row(r.here(), "invalid box", format!("{e}; box skipped"))?;
             continue;
         }
-        out.push(ObbRow { time_ns, line, obb });
+        out.push(ObbRow {
+            time_ns,
+            line,
+            prob,
+            obb,
+        });
     }
     let input = diag.input(path);
     input.rows += rows;

@@ -1,0 +1,368 @@
+//! `egovox benchmark`: efm3d's `eval.py` over a downloaded dataset, every sequence through the
+//! whole graph in lockstep (the demo's graph), and the paper's tables.
+//!
+//! ```text
+//! egovox benchmark --ase DIR [--ase-meshes DIR] [--num-seqs N] [--num-snips M] [--shard K/N]
+//!                  [--model-config C --weights W] [--surface-distance exact|efm3d] --out OUT
+//! egovox benchmark merge OUT... --out DIR
+//! ```
+//!
+//! ASE: `DIR/<id>/shards-*.tar` (ATEK's `efm_eval` preprocessing, efm3d's `data/ase_eval`), the
+//! sequence list from `ase_splits.json` (`test_sequences`) in DIR or beside it when present, else
+//! every shard folder in name order; meshes `scene_ply_<id>.ply` in `--ase-meshes` (default
+//! `ase_mesh` beside DIR). Per sequence, OUT/ase/<id>/ holds the import (input.mcap, kept), the
+//! run's files (scene_obbs.csv, mesh.ply, report.json), gt_scene_obbs.csv and result.json; a
+//! sequence with a result.json is skipped, so an interrupted run resumes, and one that fails gets
+//! skipped.json with the reason and the run goes on. `--shard K/N` (K from 0) runs every N-th
+//! sequence from the K-th, for array jobs; `merge` builds BENCHMARK.md from several OUTs.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use egovox_metrics::benchmark::{
+    BenchmarkResults, GT_OBBS_FILE, RESULT_FILE, SKIPPED_FILE, SequenceResult, SkippedSequence,
+    benchmark_markdown,
+};
+use egovox_metrics::{DetectionEvalConfig, SurfaceDistance, SurfaceMetrics};
+use egovox_recording::import::{self, ImportKind, ImportOptions};
+
+use crate::cli::{BusArgs, ModeArg, ModelArgs, PipelineArgs, SurfaceArg, ViewerAddrs};
+
+/// Flags of `egovox benchmark`.
+#[derive(clap::Args, Debug)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct BenchmarkArgs {
+    #[command(subcommand)]
+    pub cmd: Option<BenchmarkCommand>,
+    /// ASE eval data: a folder of sequence folders of ATEK shards (efm3d's data/ase_eval).
+    #[arg(long)]
+    pub ase: Option<PathBuf>,
+    /// ASE eval meshes, `scene_ply_<id>.ply` (default: `ase_mesh` beside --ase).
+    #[arg(long)]
+    pub ase_meshes: Option<PathBuf>,
+    /// ADT eval sequences (not run yet by this command; see docs/DATA.md).
+    #[arg(long)]
+    pub adt: Option<PathBuf>,
+    /// AEO eval sequences (not run yet by this command; see docs/DATA.md).
+    #[arg(long)]
+    pub aeo: Option<PathBuf>,
+    /// The first N sequences of each dataset's list.
+    #[arg(long)]
+    pub num_seqs: Option<usize>,
+    /// At most M snippets per sequence (the replay stops after the M-th snippet's window).
+    #[arg(long)]
+    pub num_snips: Option<usize>,
+    /// Run every N-th sequence starting at the K-th (K = 0..N-1), e.g. an array job's index.
+    #[arg(long, value_parser = parse_shard)]
+    pub shard: Option<(usize, usize)>,
+    #[command(flatten)]
+    pub model: ModelArgs,
+    /// Seconds of RGB time between snippets (efm3d's eval uses 0.1).
+    #[arg(long, default_value_t = 0.5)]
+    pub stride: f64,
+    /// Sample-to-mesh distance of the surface metrics (`efm3d` for tables beside efm3d's).
+    #[arg(long, default_value = "exact")]
+    pub surface_distance: SurfaceDistance,
+    /// Output folder (per-sequence results and BENCHMARK.md).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// Subcommands of `egovox benchmark`.
+#[derive(clap::Subcommand, Debug)]
+pub enum BenchmarkCommand {
+    /// Build BENCHMARK.md from the per-sequence results of several output folders (shards).
+    Merge {
+        /// Output folders of `egovox benchmark` runs.
+        #[arg(required = true)]
+        outs: Vec<PathBuf>,
+        /// Where BENCHMARK.md goes.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+fn parse_shard(s: &str) -> Result<(usize, usize), String> {
+    let (k, n) = s
+        .split_once('/')
+        .ok_or_else(|| format!("`{s}` is not K/N (e.g. 0/10)"))?;
+    let k: usize = k
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{k}` is not a shard index"))?;
+    let n: usize = n
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{n}` is not a shard count"))?;
+    if n == 0 || k >= n {
+        return Err(format!("shard {k}/{n}: K must be in 0..N"));
+    }
+    Ok((k, n))
+}
+
+/// The sequences of an ASE eval folder: `ase_splits.json`'s `test_sequences` when the folder or
+/// its parent has one, else every sub-folder with shards; each with its folder (None when the
+/// list names one that is not there).
+fn ase_sequences(dir: &Path) -> anyhow::Result<Vec<(String, Option<PathBuf>)>> {
+    let splits = [dir.join("ase_splits.json"), dir.join("../ase_splits.json")]
+        .into_iter()
+        .find(|p| p.is_file());
+    let has_shards = |d: &Path| {
+        std::fs::read_dir(d).is_ok_and(|r| {
+            r.filter_map(Result::ok)
+                .any(|e| e.path().extension().is_some_and(|x| x == "tar"))
+        })
+    };
+    if let Some(p) = splits {
+        let v: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?,
+        )
+        .with_context(|| format!("{} is not JSON", p.display()))?;
+        let list = v["test_sequences"]
+            .as_array()
+            .with_context(|| format!("{}: no `test_sequences` list", p.display()))?;
+        return Ok(list
+            .iter()
+            .map(|s| {
+                let name = s.as_str().map_or_else(|| s.to_string(), str::to_string);
+                let d = dir.join(&name);
+                let found = has_shards(&d).then_some(d);
+                (name, found)
+            })
+            .collect());
+    }
+    let mut v: Vec<(String, Option<PathBuf>)> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| p.is_dir() && has_shards(p))
+        .map(|p| {
+            let name = p
+                .file_name()
+                .map_or_else(String::new, |n| n.to_string_lossy().to_string());
+            (name, Some(p))
+        })
+        .collect();
+    v.sort();
+    Ok(v)
+}
+
+/// Runs `egovox benchmark` (or its merge).
+pub async fn run(args: BenchmarkArgs) -> anyhow::Result<()> {
+    if let Some(BenchmarkCommand::Merge { outs, out }) = &args.cmd {
+        return write_tables(
+            outs,
+            out,
+            &format!("Merged from {} output folders.", outs.len()),
+        );
+    }
+    let out = args
+        .out
+        .clone()
+        .context("egovox benchmark needs --out DIR")?;
+    if args.adt.is_some() || args.aeo.is_some() {
+        bail!(
+            "egovox benchmark runs ASE (--ase) so far; ADT and AEO are not wired in yet (import \
+             them with `egovox import adt`/`mps` and run `egovox demo --pace lockstep`)"
+        );
+    }
+    let Some(ase) = &args.ase else {
+        bail!("name a dataset: --ase DIR");
+    };
+    let meshes = args
+        .ase_meshes
+        .clone()
+        .unwrap_or_else(|| ase.parent().unwrap_or(Path::new(".")).join("ase_mesh"));
+    let mut seqs = ase_sequences(ase)?;
+    if let Some(n) = args.num_seqs {
+        seqs.truncate(n);
+    }
+    if seqs.is_empty() {
+        bail!("{}: no sequence folders with shards (*.tar)", ase.display());
+    }
+    let mine: Vec<(String, Option<PathBuf>)> = match args.shard {
+        Some((k, n)) => seqs
+            .into_iter()
+            .enumerate()
+            .filter(|(i, _)| i % n == k)
+            .map(|(_, s)| s)
+            .collect(),
+        None => seqs,
+    };
+    let started = Instant::now();
+    let total = mine.len();
+    let mut ran = 0usize;
+    for (i, (name, dir)) in mine.iter().enumerate() {
+        let seq_out = out.join("ase").join(name);
+        if seq_out.join(RESULT_FILE).is_file() {
+            eprintln!("[{}/{total}] ase/{name}: done earlier, skipped", i + 1);
+            continue;
+        }
+        std::fs::create_dir_all(&seq_out)
+            .with_context(|| format!("creating {}", seq_out.display()))?;
+        let _ = std::fs::remove_file(seq_out.join(SKIPPED_FILE));
+        let t0 = Instant::now();
+        let outcome = match dir {
+            Some(d) => run_sequence(&args, name, d, &meshes, &seq_out).await,
+            None => Err(anyhow::anyhow!(
+                "listed in ase_splits.json but not in {}",
+                ase.display()
+            )),
+        };
+        ran += 1;
+        let eta = started.elapsed().as_secs_f64() / ran as f64 * (total - i - 1) as f64;
+        match outcome {
+            Ok(r) => {
+                write_json(&seq_out.join(RESULT_FILE), &r)?;
+                eprintln!(
+                    "[{}/{total}] ase/{name}: {} snippets, snippet mAP {}, sequence mAP {}, acc {} ({:.0} s; ETA {:.0} s)",
+                    i + 1,
+                    r.snippets,
+                    f3(r.snippet_map),
+                    f3(r.sequence_map),
+                    f3(r.surface.map(|m| m.acc)),
+                    t0.elapsed().as_secs_f64(),
+                    eta
+                );
+            }
+            Err(e) => {
+                let reason = format!("{e:#}");
+                eprintln!("[{}/{total}] ase/{name}: skipped: {reason}", i + 1);
+                write_json(
+                    &seq_out.join(SKIPPED_FILE),
+                    &SkippedSequence {
+                        dataset: "ase".into(),
+                        sequence: name.clone(),
+                        reason,
+                    },
+                )?;
+            }
+        }
+    }
+    let header = format!(
+        "`egovox benchmark` over {} (model {} with {}; stride {} s; lockstep; surface distance \
+         {}{}).",
+        ase.display(),
+        args.model.config_path().display(),
+        args.model.weights_path().display(),
+        args.stride,
+        args.surface_distance.name(),
+        args.shard.map_or_else(String::new, |(k, n)| format!(
+            "; shard {k}/{n}: merge the shards with `egovox benchmark merge`"
+        ))
+    );
+    write_tables(std::slice::from_ref(&out), &out, &header)
+}
+
+fn f3(v: Option<f64>) -> String {
+    v.map_or_else(|| "-".into(), |x| format!("{x:.3}"))
+}
+
+fn write_json<T: serde::Serialize>(path: &Path, v: &T) -> anyhow::Result<()> {
+    std::fs::write(path, serde_json::to_string_pretty(v)?)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// Reads the results of `outs` and writes `dir/BENCHMARK.md` (and prints it).
+fn write_tables(outs: &[PathBuf], dir: &Path, header: &str) -> anyhow::Result<()> {
+    let results = BenchmarkResults::read(outs).context("reading the per-sequence results")?;
+    let md = benchmark_markdown(&results, header, &DetectionEvalConfig::default())?;
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let path = dir.join("BENCHMARK.md");
+    std::fs::write(&path, &md).with_context(|| format!("writing {}", path.display()))?;
+    println!("{md}");
+    eprintln!(
+        "{} sequences done, {} skipped; tables in {}",
+        results.done.len(),
+        results.skipped.len(),
+        path.display()
+    );
+    Ok(())
+}
+
+/// One ASE sequence: import (cached), GT scene CSV, the graph in lockstep, the result.
+async fn run_sequence(
+    args: &BenchmarkArgs,
+    name: &str,
+    shards: &Path,
+    meshes: &Path,
+    out: &Path,
+) -> anyhow::Result<SequenceResult> {
+    let t0 = Instant::now();
+    let rec = out.join("input.mcap");
+    let mesh = meshes.join(format!("scene_ply_{name}.ply"));
+    if !rec.is_file() {
+        let options = ImportOptions {
+            gt_mesh: mesh.is_file().then(|| mesh.clone()),
+            ..Default::default()
+        };
+        let partial = out.join("input.mcap.partial");
+        let (src, target) = (shards.to_path_buf(), partial.clone());
+        tokio::task::spawn_blocking(move || {
+            import::import(ImportKind::Atek, &src, &target, &options)
+        })
+        .await
+        .context("the import task failed")?
+        .with_context(|| format!("importing {}", shards.display()))?;
+        std::fs::rename(&partial, &rec)?;
+    }
+    import::export_obbs(&rec, "gt/obbs", &out.join(GT_OBBS_FILE))
+        .context("writing the GT scene boxes")?;
+    let pipeline = PipelineArgs {
+        recording: Some(rec.clone()),
+        out: Some(out.to_path_buf()),
+        pace: egovox_bus::Pace::Lockstep,
+        rate: 0.0,
+        no_record: true,
+        surface: SurfaceArg::Occupancy,
+        surface_distance: args.surface_distance,
+        no_model: false,
+        model: args.model.clone(),
+        stride: args.stride,
+        no_points: false,
+        no_free_space: false,
+        view: false,
+        viewer: ViewerAddrs {
+            ws: "127.0.0.1:0".parse()?,
+            http: "127.0.0.1:0".parse()?,
+            backlog: 256,
+        },
+        foxglove: false,
+        bus: BusArgs {
+            namespace: format!("egovox-benchmark-{}", std::process::id()),
+            mode: ModeArg::Peer,
+            connect: Vec::new(),
+            listen: Vec::new(),
+            zenoh_config: None,
+            multicast_scouting: false,
+            shm: false,
+        },
+    };
+    // --num-snips: replay only the first M snippets' windows (the first snippet needs 10
+    // frames, 0.9 s after the first; each next one `stride` more), with half a frame to spare.
+    let end_s = args
+        .num_snips
+        .map(|m| 0.95 + args.stride * m.saturating_sub(1) as f64);
+    let opts = crate::demo::GraphOptions {
+        quiet: true,
+        end_s,
+        ..Default::default()
+    };
+    let report = crate::demo::run_graph(pipeline, opts).await?;
+    let det = |level: &str, key: &str| report["detection"][level][key].as_f64();
+    let surface: Option<SurfaceMetrics> = serde_json::from_value(report["surface"].clone()).ok();
+    Ok(SequenceResult {
+        dataset: "ase".into(),
+        sequence: name.to_string(),
+        snippets: report["runtime"]["evaluated_snippets"]
+            .as_u64()
+            .unwrap_or(0),
+        snippet_map: det("snippet", "map"),
+        snippet_map_25: det("snippet", "map_25"),
+        sequence_map: det("sequence", "map"),
+        sequence_map_25: det("sequence", "map_25"),
+        surface,
+        wall_s: t0.elapsed().as_secs_f64(),
+    })
+}

@@ -1,0 +1,150 @@
+//! `egovox benchmark` on a miniature of efm3d's ASE eval layout: two sequences of ATEK shards
+//! (written by ATEK itself, testdata/atek) with their meshes, and one broken sequence. Two
+//! shards of the run merge into the same tables; the tables agree with `egovox eval obbs` on
+//! the same outputs; a finished sequence is not run again; the broken one is listed with why.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn egovox() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_egovox"))
+}
+
+fn ok(out: Output, what: &str) -> (String, String) {
+    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "{what} failed:\n{stdout}\n{stderr}");
+    (stdout, stderr)
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let p = e.unwrap().path();
+        std::fs::copy(&p, to.join(p.file_name().unwrap())).unwrap();
+    }
+}
+
+fn json(p: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+}
+
+#[test]
+fn benchmark_shards_merge_resume_and_match_eval() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    let shards = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../testdata/atek/sim_seed1");
+    let ase = root.join("data/ase_eval");
+    for name in ["seq_a", "seq_b"] {
+        copy_dir(&shards, &ase.join(name));
+    }
+    std::fs::create_dir_all(ase.join("seq_broken")).unwrap();
+    std::fs::write(ase.join("seq_broken/shards-0000.tar"), b"not a tar").unwrap();
+    // The shards' source scene gives the GT mesh, named as efm3d's ase_mesh folder names it.
+    let scene = root.join("scene_1");
+    ok(
+        egovox()
+            .args(["sim", "--seed", "1", "--seconds", "3", "--out"])
+            .arg(&scene)
+            .output()
+            .unwrap(),
+        "sim",
+    );
+    let meshes = root.join("data/ase_mesh");
+    std::fs::create_dir_all(&meshes).unwrap();
+    for name in ["seq_a", "seq_b"] {
+        std::fs::copy(
+            scene.join("gt_mesh.ply"),
+            meshes.join(format!("scene_ply_{name}.ply")),
+        )
+        .unwrap();
+    }
+
+    let run = |shard: &str, out: &PathBuf| {
+        ok(
+            egovox()
+                .arg("benchmark")
+                .arg("--ase")
+                .arg(&ase)
+                .args(["--shard", shard, "--num-snips", "4", "--out"])
+                .arg(out)
+                .output()
+                .unwrap(),
+            "benchmark",
+        )
+    };
+    let (o0, o1) = (root.join("out0"), root.join("out1"));
+    let (_, log0) = run("0/2", &o0);
+    let (_, log1) = run("1/2", &o1);
+    // Sequences in name order: seq_a, seq_b, seq_broken; shard 0 has a and broken, 1 has b.
+    assert!(
+        log0.contains("ase/seq_a:") && log0.contains("ase/seq_broken: skipped"),
+        "{log0}"
+    );
+    assert!(
+        log1.contains("ase/seq_b:") && !log1.contains("seq_a"),
+        "{log1}"
+    );
+    let (_, again) = run("0/2", &o0);
+    assert!(
+        again.contains("ase/seq_a: done earlier, skipped"),
+        "{again}"
+    );
+
+    let merged = root.join("merged");
+    let (md, _) = ok(
+        egovox()
+            .args(["benchmark", "merge"])
+            .arg(&o0)
+            .arg(&o1)
+            .arg("--out")
+            .arg(&merged)
+            .output()
+            .unwrap(),
+        "merge",
+    );
+    let file = std::fs::read_to_string(merged.join("BENCHMARK.md")).unwrap();
+    assert_eq!(md.trim_end(), file.trim_end(), "printed and written tables");
+    assert!(md.contains("| EVL (paper) | 0.40 | 0.75 |"), "{md}");
+    assert!(md.contains("| ase | seq_broken |"), "{md}");
+
+    // Each sequence's numbers against `egovox eval obbs` on its own output files, and the
+    // egovox row against the per-sequence results.
+    let mut snippet_maps = Vec::new();
+    for (out, name) in [(&o0, "seq_a"), (&o1, "seq_b")] {
+        let seq = out.join("ase").join(name);
+        let r = json(&seq.join("result.json"));
+        assert!(
+            r["snippets"].as_u64().unwrap() >= 1 && r["snippets"].as_u64().unwrap() <= 4,
+            "{r}"
+        );
+        let (eval, _) = ok(
+            egovox()
+                .args(["eval", "obbs", "--json", "--pred"])
+                .arg(seq.join("scene_obbs.csv"))
+                .arg("--gt")
+                .arg(seq.join("gt_scene_obbs.csv"))
+                .output()
+                .unwrap(),
+            "eval obbs",
+        );
+        let e: serde_json::Value = serde_json::from_str(eval.trim()).unwrap();
+        let (a, b) = (r["sequence_map"].as_f64(), e["map"].as_f64());
+        assert!(
+            a.zip(b).is_some_and(|(a, b)| (a - b).abs() < 1e-9),
+            "{name}: result {a:?} vs eval obbs {b:?}"
+        );
+        let report = json(&seq.join("report.json"));
+        assert_eq!(report["detection"]["snippet_ground_truth"], "visible");
+        assert!(seq.join("input.mcap").is_file());
+        snippet_maps.push(r["snippet_map"].as_f64().unwrap());
+        let row = format!(
+            "| {name} | {} | {:.3} |",
+            r["snippets"],
+            snippet_maps.last().unwrap()
+        );
+        assert!(md.contains(&row), "{row} not in\n{md}");
+    }
+    let mean = snippet_maps.iter().sum::<f64>() / 2.0;
+    assert!(md.contains(&format!("| egovox | {mean:.3} |")), "{md}");
+}
