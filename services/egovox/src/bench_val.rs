@@ -16,7 +16,7 @@ use anyhow::{Context, bail};
 use egovox_metrics::{TriangleBvh, distances_to_surface, read_ply_mesh};
 use nalgebra::Point3;
 
-use crate::cli::{BusArgs, ModeArg, ModelArgs, PipelineArgs, SurfaceArg};
+use crate::cli::{BusArgs, ModelArgs, PipelineArgs, SurfaceArg};
 
 /// One configuration of the graph.
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
@@ -184,21 +184,9 @@ pub async fn run(b: ValBench) -> anyhow::Result<()> {
                 no_points: *v == Variant::NoPoints,
                 no_free_space: *v == Variant::NoFreeSpace,
                 view: false,
-                viewer: crate::cli::ViewerAddrs {
-                    ws: "127.0.0.1:0".parse()?,
-                    http: "127.0.0.1:0".parse()?,
-                    backlog: 256,
-                },
+                viewer: crate::cli::ViewerAddrs::unbound(),
                 foxglove: false,
-                bus: BusArgs {
-                    namespace: format!("egovox-bench-{}", std::process::id()),
-                    mode: ModeArg::Peer,
-                    connect: Vec::new(),
-                    listen: Vec::new(),
-                    zenoh_config: None,
-                    multicast_scouting: false,
-                    shm: false,
-                },
+                bus: BusArgs::private("egovox-bench"),
             };
             let opts = crate::demo::GraphOptions {
                 quiet: true,

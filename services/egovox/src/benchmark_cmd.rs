@@ -27,7 +27,7 @@ use egovox_metrics::benchmark::{
 use egovox_metrics::{DetectionEvalConfig, SurfaceDistance, SurfaceMetrics};
 use egovox_recording::import::{self, ImportKind, ImportOptions};
 
-use crate::cli::{BusArgs, ModeArg, ModelArgs, PipelineArgs, SurfaceArg, ViewerAddrs};
+use crate::cli::{BusArgs, ModelArgs, PipelineArgs, SurfaceArg, ViewerAddrs};
 
 /// Flags of `egovox benchmark`.
 #[derive(clap::Args, Debug)]
@@ -323,21 +323,9 @@ async fn run_sequence(
         no_points: false,
         no_free_space: false,
         view: false,
-        viewer: ViewerAddrs {
-            ws: "127.0.0.1:0".parse()?,
-            http: "127.0.0.1:0".parse()?,
-            backlog: 256,
-        },
+        viewer: ViewerAddrs::unbound(),
         foxglove: false,
-        bus: BusArgs {
-            namespace: format!("egovox-benchmark-{}", std::process::id()),
-            mode: ModeArg::Peer,
-            connect: Vec::new(),
-            listen: Vec::new(),
-            zenoh_config: None,
-            multicast_scouting: false,
-            shm: false,
-        },
+        bus: BusArgs::private("egovox-benchmark"),
     };
     // --num-snips: replay only the first M snippets' windows (the first snippet needs 10
     // frames, 0.9 s after the first; each next one `stride` more), with half a frame to spare.

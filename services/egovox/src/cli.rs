@@ -379,6 +379,20 @@ pub enum ModeArg {
 }
 
 impl BusArgs {
+    /// An embedded peer of its own (namespace `<prefix>-<pid>`, no endpoints, no scouting), for
+    /// commands that run the graph in-process many times (bench, benchmark).
+    pub fn private(prefix: &str) -> Self {
+        Self {
+            namespace: format!("{prefix}-{}", std::process::id()),
+            mode: ModeArg::Peer,
+            connect: Vec::new(),
+            listen: Vec::new(),
+            zenoh_config: None,
+            multicast_scouting: false,
+            shm: false,
+        }
+    }
+
     pub fn to_config(&self) -> BusConfig {
         BusConfig {
             namespace: self.namespace.clone(),
@@ -561,6 +575,15 @@ pub struct ViewerAddrs {
 }
 
 impl ViewerAddrs {
+    /// Any free loopback ports (for runs without `--view`, where the viewer is not started).
+    pub fn unbound() -> Self {
+        Self {
+            ws: std::net::SocketAddr::from(([127, 0, 0, 1], 0)),
+            http: std::net::SocketAddr::from(([127, 0, 0, 1], 0)),
+            backlog: 256,
+        }
+    }
+
     pub fn to_config(&self) -> egovox_viewer::ViewerConfig {
         egovox_viewer::ViewerConfig {
             ws_addr: self.ws,

@@ -3,19 +3,11 @@
 //! shards of the run merge into the same tables; the tables agree with `egovox eval obbs` on
 //! the same outputs; a finished sequence is not run again; the broken one is listed with why.
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
-fn egovox() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_egovox"))
-}
-
-fn ok(out: Output, what: &str) -> (String, String) {
-    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
-    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
-    assert!(out.status.success(), "{what} failed:\n{stdout}\n{stderr}");
-    (stdout, stderr)
-}
+use common::{egovox, ok_both};
 
 fn copy_dir(from: &Path, to: &Path) {
     std::fs::create_dir_all(to).unwrap();
@@ -42,7 +34,7 @@ fn benchmark_shards_merge_resume_and_match_eval() {
     std::fs::write(ase.join("seq_broken/shards-0000.tar"), b"not a tar").unwrap();
     // The shards' source scene gives the GT mesh, named as efm3d's ase_mesh folder names it.
     let scene = root.join("scene_1");
-    ok(
+    ok_both(
         egovox()
             .args(["sim", "--seed", "1", "--seconds", "3", "--out"])
             .arg(&scene)
@@ -61,7 +53,7 @@ fn benchmark_shards_merge_resume_and_match_eval() {
     }
 
     let run = |shard: &str, out: &PathBuf| {
-        ok(
+        ok_both(
             egovox()
                 .arg("benchmark")
                 .arg("--ase")
@@ -92,7 +84,7 @@ fn benchmark_shards_merge_resume_and_match_eval() {
     );
 
     let merged = root.join("merged");
-    let (md, _) = ok(
+    let (md, _) = ok_both(
         egovox()
             .args(["benchmark", "merge"])
             .arg(&o0)
@@ -118,7 +110,7 @@ fn benchmark_shards_merge_resume_and_match_eval() {
             r["snippets"].as_u64().unwrap() >= 1 && r["snippets"].as_u64().unwrap() <= 4,
             "{r}"
         );
-        let (eval, _) = ok(
+        let (eval, _) = ok_both(
             egovox()
                 .args(["eval", "obbs", "--json", "--pred"])
                 .arg(seq.join("scene_obbs.csv"))

@@ -3,25 +3,14 @@
 //! the shards' per-frame visibility; a second run reuses the import; unknown inputs are refused
 //! with what was looked for.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn egovox() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_egovox"))
-}
+use std::path::{Path, PathBuf};
+
+use common::{egovox, ok};
 
 fn atek_sequence() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../testdata/atek/sim_seed1")
-}
-
-fn ok(out: Output, what: &str) -> String {
-    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
-    assert!(
-        out.status.success(),
-        "{what} failed:\n{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    stdout
 }
 
 #[test]

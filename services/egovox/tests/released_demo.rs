@@ -3,25 +3,14 @@
 //! whole graph in lockstep on a one-snippet recording and writes the report; `egovox model
 //! inspect` names the variant and refuses it against the release config.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn egovox() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_egovox"))
-}
+use std::path::{Path, PathBuf};
+
+use common::{egovox, ok};
 
 fn config(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../../crates/evl/configs/{name}.json"))
-}
-
-fn ok(out: Output, what: &str) -> String {
-    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
-    assert!(
-        out.status.success(),
-        "{what} failed:\n{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    stdout
 }
 
 #[test]
