@@ -291,3 +291,48 @@ fn missing_python_names_the_pip_command() {
         "{msg}"
     );
 }
+
+/// `gt/visible` from `2d_bounding_box.csv`: per timestamp the objects with a visible 2D box
+/// (read here independently, line by line), each of them a `gt/obbs` box.
+#[test]
+fn adt_visibility_comes_from_the_2d_boxes() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("adt-visible.mcap");
+    import_adt(&adt_dir(), &out, &boxes_only()).unwrap();
+    let topics = by_topic(&out);
+    let vis: Vec<v1::Visibility> = decode_all(&topics, "gt/visible");
+    let text = std::fs::read_to_string(adt_dir().join("2d_bounding_box.csv")).unwrap();
+    let mut want: std::collections::BTreeMap<i64, std::collections::BTreeSet<i64>> =
+        std::collections::BTreeMap::new();
+    for line in text.lines().skip(1) {
+        let c: Vec<&str> = line.split(',').collect();
+        let (uid, t, ratio): (i64, i64, f64) = (
+            c[1].parse().unwrap(),
+            c[2].parse().unwrap(),
+            c[7].parse().unwrap(),
+        );
+        let set = want.entry(t).or_default();
+        if ratio > 0.0 {
+            set.insert(uid);
+        }
+    }
+    assert_eq!(vis.len(), want.len());
+    for v in &vis {
+        let t = v.header.as_ref().unwrap().stamp_ns;
+        let ids: std::collections::BTreeSet<i64> = v.instance_ids.iter().copied().collect();
+        assert_eq!(ids, want[&t], "{t}");
+    }
+    let boxes: Vec<v1::Boxes> = decode_all(&topics, "gt/obbs");
+    let known: std::collections::HashSet<i64> =
+        boxes[0].boxes.iter().map(|b| b.instance_id).collect();
+    let seen: usize = vis.iter().map(|v| v.instance_ids.len()).sum();
+    let boxed = vis
+        .iter()
+        .flat_map(|v| &v.instance_ids)
+        .filter(|i| known.contains(i))
+        .count();
+    assert!(
+        seen > 100 && boxed * 10 >= seen * 9,
+        "{boxed} of {seen} visible objects have a GT box"
+    );
+}

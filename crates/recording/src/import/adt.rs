@@ -5,6 +5,7 @@
 //! | `video.vrs` camera-rgb, camera-slam-left/right + factory calibration + `aria_trajectory.csv` interpolated at the frame time | `sensor/{rgb,slam-left,slam-right}/frame` (JPEG) |
 //! | `depth_images.vrs` (when the sequence has it; z-depth u16 mm) | `gt/depth/{stream}` |
 //! | `3d_bounding_box.csv` + `scene_objects.csv` + `instances.json` | `gt/obbs` |
+//! | `2d_bounding_box.csv` (objects with a 2D box of visibility > 0, per timestamp) | `gt/visible` |
 //!
 //! ADT's world is Y-up (gravity (0, -9.81, 0)); every pose (device and objects) is rotated to
 //! egovox's z-up world by [`r_zup_yup`]: `T_zup = R_zup_yup * T_yup`, R = +90 degrees about x,
@@ -15,7 +16,7 @@
 //! message per timestamp of the dynamic objects (static objects, timestamp -1, are in every
 //! message), or one at the trajectory start when every object is static. Categories map onto
 //! the ASE taxonomy where [`map_category`] knows them, else `class_id` -1 and the ADT category.
-//! `segmentations.vrs`, `2d_bounding_box.csv` and the skeleton/eye-gaze files are not imported.
+//! `segmentations.vrs` and the skeleton/eye-gaze files are not imported.
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::path::Path;
@@ -60,20 +61,18 @@ pub fn import_adt(
     );
     let start_ns = traj.samples[0].t_ns;
 
-    let mut plan: Plan<Vec<v1::OrientedBox>> = Plan::new();
+    let mut plan: Plan<SceneItem> = Plan::new();
     for (t, boxes) in read_adt_boxes(src, start_ns, &mut diag)? {
-        plan.push(t, prio::SCENE, boxes);
+        plan.push(t, prio::SCENE, SceneItem::Boxes(boxes));
     }
-    for (name, why) in [
-        (
-            "segmentations.vrs",
-            "instance segmentation (no egovox topic)",
-        ),
-        ("2d_bounding_box.csv", "2D boxes (no egovox topic)"),
-    ] {
-        if src.join(name).is_file() {
-            diag.note(format!("{name} not imported: {why}"));
+    let boxes_2d = src.join("2d_bounding_box.csv");
+    if boxes_2d.is_file() {
+        for (t, ids) in read_adt_visibility(&boxes_2d, &mut diag)? {
+            plan.push(t, prio::SCENE, SceneItem::Visible(ids));
         }
+    }
+    if src.join("segmentations.vrs").is_file() {
+        diag.note("segmentations.vrs not imported: instance segmentation (no egovox topic)");
     }
 
     let video = options.vrs.clone().unwrap_or_else(|| src.join("video.vrs"));
@@ -112,16 +111,25 @@ pub fn import_adt(
     let id = options.recording_id_for(src, ImportKind::Adt);
     let mut sink = Sink::create(out, writer_options, &id, "adt", src)?;
     let mut planned = plan.into_sorted();
-    let write_boxes = |sink: &mut Sink, t: i64, boxes: Vec<v1::OrientedBox>| {
-        let msg = v1::Boxes {
-            header: sink.header(topics::GT_OBBS, t),
-            boxes,
-            window_start_ns: 0,
-            window_end_ns: 0,
-            frame_id: "world".into(),
-            grid: None,
-        };
-        sink.write(topics::GT_OBBS, t, &msg)
+    let write_boxes = |sink: &mut Sink, t: i64, item: SceneItem| match item {
+        SceneItem::Boxes(boxes) => {
+            let msg = v1::Boxes {
+                header: sink.header(topics::GT_OBBS, t),
+                boxes,
+                window_start_ns: 0,
+                window_end_ns: 0,
+                frame_id: "world".into(),
+                grid: None,
+            };
+            sink.write(topics::GT_OBBS, t, &msg)
+        }
+        SceneItem::Visible(instance_ids) => {
+            let msg = v1::Visibility {
+                header: sink.header(topics::GT_VISIBLE, t),
+                instance_ids,
+            };
+            sink.write(topics::GT_VISIBLE, t, &msg)
+        }
     };
     if let Some(v) = vrs.as_mut() {
         let vrs_path = v.path().to_path_buf();
@@ -246,6 +254,55 @@ fn write_depth(
         t_world_device: Some(pose.into()),
     };
     sink.write(&topic, frame.t_ns, &msg)
+}
+
+/// What the ADT importer writes besides frames.
+enum SceneItem {
+    Boxes(Vec<v1::OrientedBox>),
+    Visible(Vec<i64>),
+}
+
+/// The objects visible per frame time for `gt/visible`: every `object_uid` of
+/// `2d_bounding_box.csv` with a `visibility_ratio[%]` above 0, per `timestamp[ns]` (of any camera
+/// stream; a snippet's visibility is the union over its time window).
+fn read_adt_visibility(
+    path: &Path,
+    diag: &mut Diagnostics,
+) -> Result<Vec<(i64, Vec<i64>)>, ImportError> {
+    let mut r = CsvReader::open(path)?;
+    let c_uid = r.column("object_uid")?;
+    let c_t = r.column("timestamp[ns]")?;
+    let c_vis = r.column("visibility_ratio[%]")?;
+    let mut per_time: BTreeMap<i64, BTreeSet<i64>> = BTreeMap::new();
+    while r.next_row()? {
+        diag.input(path).rows += 1;
+        let uid = r.u64(c_uid)?;
+        let Ok(uid) = i64::try_from(uid) else {
+            diag.skip_row(
+                r.at(c_uid),
+                "object uid out of range",
+                format!("object uid {uid} does not fit in an i64 instance id"),
+            )?;
+            continue;
+        };
+        let t = r.i64(c_t)?;
+        let vis = r.f64(c_vis)?;
+        if !vis.is_finite() {
+            diag.skip_row(r.at(c_vis), "non-finite value", "visibility is not finite")?;
+            continue;
+        }
+        let set = per_time.entry(t).or_default();
+        if vis > 0.0 {
+            set.insert(uid);
+            diag.input(path).used += 1;
+        } else {
+            diag.skipped(path, "2D box with visibility 0", 1);
+        }
+    }
+    Ok(per_time
+        .into_iter()
+        .map(|(t, ids)| (t, ids.into_iter().collect()))
+        .collect())
 }
 
 /// `metadata.json` as strings (scene, serial, ...), when present and readable.
