@@ -336,3 +336,26 @@ fn adt_visibility_comes_from_the_2d_boxes() {
         "{boxed} of {seen} visible objects have a GT box"
     );
 }
+
+/// `--gt-mesh` on ADT: the mesh is rotated from ADT's Y-up world like the poses.
+#[test]
+fn adt_gt_mesh_is_rotated_to_z_up() {
+    let dir = tempfile::tempdir().unwrap();
+    let ply = dir.path().join("gt_mesh.ply");
+    std::fs::write(
+        &ply,
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n1 2 3\n0 0 0\n0 1 0\n3 0 1 2\n",
+    )
+    .unwrap();
+    let out = dir.path().join("adt-mesh.mcap");
+    let options = ImportOptions {
+        gt_mesh: Some(ply),
+        ..boxes_only()
+    };
+    let report = import_adt(&adt_dir(), &out, &options).unwrap();
+    assert_eq!(report.count("gt/mesh"), 1);
+    let meshes: Vec<v1::Mesh> = decode_all(&by_topic(&out), "gt/mesh");
+    // (x, y, z) -> (x, -z, y): (1, 2, 3) -> (1, -3, 2); the Y-up "up" (0, 1, 0) -> (0, 0, 1).
+    assert_eq!(&meshes[0].vertices[..3], &[1.0, -3.0, 2.0]);
+    assert_eq!(&meshes[0].vertices[6..9], &[0.0, 0.0, 1.0]);
+}

@@ -2,7 +2,7 @@
 //! whole graph in lockstep (the demo's graph), and the paper's tables.
 //!
 //! ```text
-//! egovox benchmark --ase DIR [--ase-meshes DIR] [--num-seqs N] [--num-snips M] [--shard K/N]
+//! egovox benchmark [--ase DIR [--ase-meshes DIR]] [--adt DIR [--adt-meshes DIR]] [--num-seqs N] [--num-snips M] [--shard K/N]
 //!                  [--model-config C --weights W] [--surface-distance exact|efm3d] --out OUT
 //! egovox benchmark merge OUT... --out DIR
 //! ```
@@ -10,7 +10,10 @@
 //! ASE: `DIR/<id>/shards-*.tar` (ATEK's `efm_eval` preprocessing, efm3d's `data/ase_eval`), the
 //! sequence list from `ase_splits.json` (`test_sequences`) in DIR or beside it when present, else
 //! every shard folder in name order; meshes `scene_ply_<id>.ply` in `--ase-meshes` (default
-//! `ase_mesh` beside DIR). Per sequence, OUT/ase/<id>/ holds the import (input.mcap, kept), the
+//! `ase_mesh` beside DIR). ADT: `DIR/<seq>/` sequence folders (video.vrs, aria_trajectory.csv,
+//! ...; VRS through projectaria-tools), the list from `adt_sequences.txt` when present, meshes
+//! `<seq>/gt_mesh.ply` in `--adt-meshes` (default `adt_mesh` beside DIR; rotated to z-up with the
+//! poses); its table is the surface one, as in the paper. Per sequence, OUT/<dataset>/<seq>/ holds the import (input.mcap, kept), the
 //! run's files (scene_obbs.csv, mesh.ply, report.json), gt_scene_obbs.csv and result.json; a
 //! sequence with a result.json is skipped, so an interrupted run resumes, and one that fails gets
 //! skipped.json with the reason and the run goes on. `--shard K/N` (K from 0) runs every N-th
@@ -41,9 +44,13 @@ pub struct BenchmarkArgs {
     /// ASE eval meshes, `scene_ply_<id>.ply` (default: `ase_mesh` beside --ase).
     #[arg(long)]
     pub ase_meshes: Option<PathBuf>,
-    /// ADT eval sequences (not run yet by this command; see docs/DATA.md).
+    /// ADT eval sequences: a folder of ADT sequence folders (efm3d's data/adt; VRS read through
+    /// projectaria-tools).
     #[arg(long)]
     pub adt: Option<PathBuf>,
+    /// ADT meshes, `<seq>/gt_mesh.ply` (default: `adt_mesh` beside --adt).
+    #[arg(long)]
+    pub adt_meshes: Option<PathBuf>,
     /// AEO eval sequences (not run yet by this command; see docs/DATA.md).
     #[arg(long)]
     pub aeo: Option<PathBuf>,
@@ -148,6 +155,73 @@ fn ase_sequences(dir: &Path) -> anyhow::Result<Vec<(String, Option<PathBuf>)>> {
     Ok(v)
 }
 
+/// One dataset of a benchmark run.
+struct Dataset {
+    /// `ase` or `adt` (the folder under OUT and the table).
+    name: &'static str,
+    /// How its sequences are imported.
+    kind: ImportKind,
+    dir: PathBuf,
+    meshes: PathBuf,
+    /// Each sequence with its folder (None when a list names one that is not there).
+    sequences: Vec<(String, Option<PathBuf>)>,
+}
+
+impl Dataset {
+    /// The GT mesh of a sequence, as efm3d names it.
+    fn mesh(&self, sequence: &str) -> PathBuf {
+        match self.kind {
+            ImportKind::Adt => self.meshes.join(sequence).join("gt_mesh.ply"),
+            _ => self.meshes.join(format!("scene_ply_{sequence}.ply")),
+        }
+    }
+}
+
+/// `name` beside `dir` (in its parent).
+fn beside(dir: &Path, name: &str) -> PathBuf {
+    dir.parent().unwrap_or(Path::new(".")).join(name)
+}
+
+/// The sequences of an ADT eval folder: `adt_sequences.txt` (one name per line) in the folder
+/// or beside it when present, else every sub-folder with a `video.vrs`, in name order.
+fn adt_sequences(dir: &Path) -> anyhow::Result<Vec<(String, Option<PathBuf>)>> {
+    let is_seq = |d: &Path| d.join("video.vrs").is_file();
+    let list = [
+        dir.join("adt_sequences.txt"),
+        dir.join("../adt_sequences.txt"),
+    ]
+    .into_iter()
+    .find(|p| p.is_file());
+    if let Some(p) = list {
+        let text =
+            std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+        return Ok(text
+            .lines()
+            .map(str::trim)
+            .filter(|l| !l.is_empty() && !l.starts_with('#'))
+            .map(|name| {
+                let d = dir.join(name);
+                let found = is_seq(&d).then_some(d);
+                (name.to_string(), found)
+            })
+            .collect());
+    }
+    let mut v: Vec<(String, Option<PathBuf>)> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| p.is_dir() && is_seq(p))
+        .map(|p| {
+            let name = p
+                .file_name()
+                .map_or_else(String::new, |n| n.to_string_lossy().to_string());
+            (name, Some(p))
+        })
+        .collect();
+    v.sort();
+    Ok(v)
+}
+
 /// Runs `egovox benchmark` (or its merge).
 pub async fn run(args: BenchmarkArgs) -> anyhow::Result<()> {
     if let Some(BenchmarkCommand::Merge { outs, out }) = &args.cmd {
@@ -161,89 +235,117 @@ pub async fn run(args: BenchmarkArgs) -> anyhow::Result<()> {
         .out
         .clone()
         .context("egovox benchmark needs --out DIR")?;
-    if args.adt.is_some() || args.aeo.is_some() {
+    if args.aeo.is_some() {
         bail!(
-            "egovox benchmark runs ASE (--ase) so far; ADT and AEO are not wired in yet (import \
-             them with `egovox import adt`/`mps` and run `egovox demo --pace lockstep`)"
+            "egovox benchmark runs ASE (--ase) and ADT (--adt) so far; AEO is not wired in yet \
+             (import its VRS + MPS with `egovox import mps --vrs` and run `egovox demo --pace lockstep`)"
         );
     }
-    let Some(ase) = &args.ase else {
-        bail!("name a dataset: --ase DIR");
-    };
-    let meshes = args
-        .ase_meshes
-        .clone()
-        .unwrap_or_else(|| ase.parent().unwrap_or(Path::new(".")).join("ase_mesh"));
-    let mut seqs = ase_sequences(ase)?;
-    if let Some(n) = args.num_seqs {
-        seqs.truncate(n);
+    let mut datasets: Vec<Dataset> = Vec::new();
+    if let Some(ase) = &args.ase {
+        datasets.push(Dataset {
+            name: "ase",
+            kind: ImportKind::Atek,
+            dir: ase.clone(),
+            meshes: args
+                .ase_meshes
+                .clone()
+                .unwrap_or_else(|| beside(ase, "ase_mesh")),
+            sequences: ase_sequences(ase)?,
+        });
     }
-    if seqs.is_empty() {
-        bail!("{}: no sequence folders with shards (*.tar)", ase.display());
+    if let Some(adt) = &args.adt {
+        datasets.push(Dataset {
+            name: "adt",
+            kind: ImportKind::Adt,
+            dir: adt.clone(),
+            meshes: args
+                .adt_meshes
+                .clone()
+                .unwrap_or_else(|| beside(adt, "adt_mesh")),
+            sequences: adt_sequences(adt)?,
+        });
     }
-    let mine: Vec<(String, Option<PathBuf>)> = match args.shard {
-        Some((k, n)) => seqs
-            .into_iter()
-            .enumerate()
-            .filter(|(i, _)| i % n == k)
-            .map(|(_, s)| s)
-            .collect(),
-        None => seqs,
-    };
+    if datasets.is_empty() {
+        bail!("name a dataset: --ase DIR and/or --adt DIR");
+    }
     let started = Instant::now();
-    let total = mine.len();
     let mut ran = 0usize;
-    for (i, (name, dir)) in mine.iter().enumerate() {
-        let seq_out = out.join("ase").join(name);
-        if seq_out.join(RESULT_FILE).is_file() {
-            eprintln!("[{}/{total}] ase/{name}: done earlier, skipped", i + 1);
-            continue;
+    for mut ds in datasets {
+        if let Some(n) = args.num_seqs {
+            ds.sequences.truncate(n);
         }
-        std::fs::create_dir_all(&seq_out)
-            .with_context(|| format!("creating {}", seq_out.display()))?;
-        let _ = std::fs::remove_file(seq_out.join(SKIPPED_FILE));
-        let t0 = Instant::now();
-        let outcome = match dir {
-            Some(d) => run_sequence(&args, name, d, &meshes, &seq_out).await,
-            None => Err(anyhow::anyhow!(
-                "listed in ase_splits.json but not in {}",
-                ase.display()
-            )),
+        if ds.sequences.is_empty() {
+            bail!("{}: no sequences found", ds.dir.display());
+        }
+        let mine: Vec<(String, Option<PathBuf>)> = match args.shard {
+            Some((k, n)) => ds
+                .sequences
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| i % n == k)
+                .map(|(_, s)| s.clone())
+                .collect(),
+            None => ds.sequences.clone(),
         };
-        ran += 1;
-        let eta = started.elapsed().as_secs_f64() / ran as f64 * (total - i - 1) as f64;
-        match outcome {
-            Ok(r) => {
-                write_json(&seq_out.join(RESULT_FILE), &r)?;
-                eprintln!(
-                    "[{}/{total}] ase/{name}: {} snippets, snippet mAP {}, sequence mAP {}, acc {} ({:.0} s; ETA {:.0} s)",
-                    i + 1,
-                    r.snippets,
-                    f3(r.snippet_map),
-                    f3(r.sequence_map),
-                    f3(r.surface.map(|m| m.acc)),
-                    t0.elapsed().as_secs_f64(),
-                    eta
-                );
+        let total = mine.len();
+        for (i, (name, dir)) in mine.iter().enumerate() {
+            let tag = format!("[{}/{total}] {}/{name}", i + 1, ds.name);
+            let seq_out = out.join(ds.name).join(name);
+            if seq_out.join(RESULT_FILE).is_file() {
+                eprintln!("{tag}: done earlier, skipped");
+                continue;
             }
-            Err(e) => {
-                let reason = format!("{e:#}");
-                eprintln!("[{}/{total}] ase/{name}: skipped: {reason}", i + 1);
-                write_json(
-                    &seq_out.join(SKIPPED_FILE),
-                    &SkippedSequence {
-                        dataset: "ase".into(),
-                        sequence: name.clone(),
-                        reason,
-                    },
-                )?;
+            std::fs::create_dir_all(&seq_out)
+                .with_context(|| format!("creating {}", seq_out.display()))?;
+            let _ = std::fs::remove_file(seq_out.join(SKIPPED_FILE));
+            let t0 = Instant::now();
+            let outcome = match dir {
+                Some(d) => run_sequence(&args, &ds, name, d, &seq_out).await,
+                None => Err(anyhow::anyhow!(
+                    "in the sequence list but not in {}",
+                    ds.dir.display()
+                )),
+            };
+            ran += 1;
+            let eta = started.elapsed().as_secs_f64() / ran as f64 * (total - i - 1) as f64;
+            match outcome {
+                Ok(r) => {
+                    write_json(&seq_out.join(RESULT_FILE), &r)?;
+                    eprintln!(
+                        "{tag}: {} snippets, snippet mAP {}, sequence mAP {}, acc {} ({:.0} s; ETA {:.0} s)",
+                        r.snippets,
+                        f3(r.snippet_map),
+                        f3(r.sequence_map),
+                        f3(r.surface.map(|m| m.acc)),
+                        t0.elapsed().as_secs_f64(),
+                        eta
+                    );
+                }
+                Err(e) => {
+                    let reason = format!("{e:#}");
+                    eprintln!("{tag}: skipped: {reason}");
+                    write_json(
+                        &seq_out.join(SKIPPED_FILE),
+                        &SkippedSequence {
+                            dataset: ds.name.into(),
+                            sequence: name.clone(),
+                            reason,
+                        },
+                    )?;
+                }
             }
         }
     }
+    let data: Vec<String> = [&args.ase, &args.adt]
+        .into_iter()
+        .flatten()
+        .map(|d| d.display().to_string())
+        .collect();
     let header = format!(
         "`egovox benchmark` over {} (model {} with {}; stride {} s; lockstep; surface distance \
          {}{}).",
-        ase.display(),
+        data.join(", "),
         args.model.config_path().display(),
         args.model.weights_path().display(),
         args.stride,
@@ -281,17 +383,19 @@ fn write_tables(outs: &[PathBuf], dir: &Path, header: &str) -> anyhow::Result<()
     Ok(())
 }
 
-/// One ASE sequence: import (cached), GT scene CSV, the graph in lockstep, the result.
+/// One sequence: import (cached, with its GT mesh), GT scene CSV, the graph in lockstep, the
+/// result.
 async fn run_sequence(
     args: &BenchmarkArgs,
+    ds: &Dataset,
     name: &str,
     shards: &Path,
-    meshes: &Path,
     out: &Path,
 ) -> anyhow::Result<SequenceResult> {
     let t0 = Instant::now();
     let rec = out.join("input.mcap");
-    let mesh = meshes.join(format!("scene_ply_{name}.ply"));
+    let mesh = ds.mesh(name);
+    let kind = ds.kind;
     if !rec.is_file() {
         let options = ImportOptions {
             gt_mesh: mesh.is_file().then(|| mesh.clone()),
@@ -299,16 +403,18 @@ async fn run_sequence(
         };
         let partial = out.join("input.mcap.partial");
         let (src, target) = (shards.to_path_buf(), partial.clone());
-        tokio::task::spawn_blocking(move || {
-            import::import(ImportKind::Atek, &src, &target, &options)
-        })
-        .await
-        .context("the import task failed")?
-        .with_context(|| format!("importing {}", shards.display()))?;
+        tokio::task::spawn_blocking(move || import::import(kind, &src, &target, &options))
+            .await
+            .context("the import task failed")?
+            .with_context(|| format!("importing {}", shards.display()))?;
         std::fs::rename(&partial, &rec)?;
     }
-    import::export_obbs(&rec, "gt/obbs", &out.join(GT_OBBS_FILE))
-        .context("writing the GT scene boxes")?;
+    // The GT scene for the joint sequence-level mAP: ASE's static boxes (ADT is a surface
+    // benchmark in EFM3D, and its boxes move).
+    if kind == ImportKind::Atek {
+        import::export_obbs(&rec, "gt/obbs", &out.join(GT_OBBS_FILE))
+            .context("writing the GT scene boxes")?;
+    }
     let pipeline = PipelineArgs {
         recording: Some(rec.clone()),
         out: Some(out.to_path_buf()),
@@ -341,7 +447,7 @@ async fn run_sequence(
     let det = |level: &str, key: &str| report["detection"][level][key].as_f64();
     let surface: Option<SurfaceMetrics> = serde_json::from_value(report["surface"].clone()).ok();
     Ok(SequenceResult {
-        dataset: "ase".into(),
+        dataset: ds.name.into(),
         sequence: name.to_string(),
         snippets: report["runtime"]["evaluated_snippets"]
             .as_u64()

@@ -50,7 +50,7 @@ pub enum Command {
     /// efm3d's infer.py: import any Aria input (VRS + MPS, ATEK shards, ASE/ADT folder) or take a
     /// recording, and run the demo graph over it in lockstep into an output folder.
     Infer(Box<crate::infer_cmd::InferArgs>),
-    /// efm3d's eval.py: every sequence of a downloaded dataset (ASE as ATEK shards + meshes)
+    /// efm3d's eval.py: every sequence of a downloaded dataset (ASE as ATEK shards + meshes, ADT)
     /// through the graph in lockstep, per-sequence JSON and the paper's tables (resumable,
     /// shardable; `merge` joins shards).
     Benchmark(Box<crate::benchmark_cmd::BenchmarkArgs>),

@@ -140,3 +140,55 @@ fn benchmark_shards_merge_resume_and_match_eval() {
     let mean = snippet_maps.iter().sum::<f64>() / 2.0;
     assert!(md.contains(&format!("| egovox | {mean:.3} |")), "{md}");
 }
+
+/// ADT's layout (`data/adt/<seq>/`, `data/adt_mesh/<seq>/gt_mesh.ply`) with the real ADT clip:
+/// the sequence runs, its mesh goes into the import as `gt/mesh`, and the ADT table is written.
+/// The clip's VRS is read through projectaria-tools (`EGOVOX_SKIP_PYTHON=1` skips this test).
+#[test]
+fn benchmark_reads_the_adt_layout() {
+    if std::env::var("EGOVOX_SKIP_PYTHON").as_deref() == Ok("1") {
+        eprintln!("EGOVOX_SKIP_PYTHON=1: skipped");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let clip = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../testdata/aria/adt_test_sequence");
+    let adt = dir.path().join("data/adt");
+    copy_dir(&clip, &adt.join("clip"));
+    let mesh_dir = dir.path().join("data/adt_mesh/clip");
+    std::fs::create_dir_all(&mesh_dir).unwrap();
+    std::fs::write(
+        mesh_dir.join("gt_mesh.ply"),
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n",
+    )
+    .unwrap();
+    let out = dir.path().join("out");
+    let (md, log) = ok_both(
+        egovox()
+            .arg("benchmark")
+            .arg("--adt")
+            .arg(&adt)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap(),
+        "benchmark --adt",
+    );
+    assert!(log.contains("adt/clip:"), "{log}");
+    assert!(
+        md.contains("## ADT (surface)") && md.contains("| EVL (paper) | 0.182 |"),
+        "{md}"
+    );
+    assert!(out.join("adt/clip/result.json").is_file());
+    let (inspect, _) = ok_both(
+        egovox()
+            .arg("inspect")
+            .arg(out.join("adt/clip/input.mcap"))
+            .output()
+            .unwrap(),
+        "inspect",
+    );
+    assert!(
+        inspect.contains("gt/mesh") && inspect.contains("gt/visible"),
+        "{inspect}"
+    );
+}

@@ -6,6 +6,7 @@
 //! | `depth_images.vrs` (when the sequence has it; z-depth u16 mm) | `gt/depth/{stream}` |
 //! | `3d_bounding_box.csv` + `scene_objects.csv` + `instances.json` | `gt/obbs` |
 //! | `2d_bounding_box.csv` (objects with a 2D box of visibility > 0, per timestamp) | `gt/visible` |
+//! | `--gt-mesh` PLY (efm3d's `adt_mesh/<seq>/gt_mesh.ply`, Y-up like the poses) | `gt/mesh` (z-up) |
 //!
 //! ADT's world is Y-up (gravity (0, -9.81, 0)); every pose (device and objects) is rotated to
 //! egovox's z-up world by [`r_zup_yup`]: `T_zup = R_zup_yup * T_yup`, R = +90 degrees about x,
@@ -71,6 +72,27 @@ pub fn import_adt(
             plan.push(t, prio::SCENE, SceneItem::Visible(ids));
         }
     }
+    if let Some(mesh) = &options.gt_mesh {
+        let mut msg = super::ply::read_ply(mesh)?;
+        // ADT's meshes are in its Y-up world, as its poses: (x, y, z) -> (x, -z, y).
+        for v in msg.vertices.chunks_exact_mut(3) {
+            let (y, z) = (v[1], v[2]);
+            v[1] = -z;
+            v[2] = y;
+        }
+        for n in msg.normals.chunks_exact_mut(3) {
+            let (y, z) = (n[1], n[2]);
+            n[1] = -z;
+            n[2] = y;
+        }
+        diag.input(mesh).rows += 1;
+        diag.input(mesh).used += 1;
+        diag.note(format!(
+            "GT mesh {} rotated from ADT's Y-up world to z-up",
+            mesh.display()
+        ));
+        plan.push(start_ns, prio::SCENE, SceneItem::Mesh(msg));
+    }
     if src.join("segmentations.vrs").is_file() {
         diag.note("segmentations.vrs not imported: instance segmentation (no egovox topic)");
     }
@@ -122,6 +144,10 @@ pub fn import_adt(
                 grid: None,
             };
             sink.write(topics::GT_OBBS, t, &msg)
+        }
+        SceneItem::Mesh(mut msg) => {
+            msg.header = sink.header(topics::GT_MESH, t);
+            sink.write(topics::GT_MESH, t, &msg)
         }
         SceneItem::Visible(instance_ids) => {
             let msg = v1::Visibility {
@@ -260,6 +286,7 @@ fn write_depth(
 enum SceneItem {
     Boxes(Vec<v1::OrientedBox>),
     Visible(Vec<i64>),
+    Mesh(v1::Mesh),
 }
 
 /// The objects visible per frame time for `gt/visible`: every `object_uid` of

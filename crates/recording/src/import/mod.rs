@@ -143,7 +143,8 @@ pub struct ImportOptions {
     /// Output layout (the recording id above replaces the one here).
     pub writer: WriterOptions,
     /// A GT mesh (PLY) for `gt/mesh` where the source has none of its own (ATEK shards: the
-    /// ASE eval mesh `scene_ply_<id>.ply`).
+    /// ASE eval mesh `scene_ply_<id>.ply`; ADT: `adt_mesh/<seq>/gt_mesh.ply`, rotated to z-up
+    /// with the poses).
     pub gt_mesh: Option<PathBuf>,
 }
 
