@@ -271,6 +271,26 @@ pub async fn run(args: BenchmarkArgs) -> anyhow::Result<()> {
     }
     let started = Instant::now();
     let mut ran = 0usize;
+    // On a terminal, a bar over all sequences (with its ETA) whose message follows the replay
+    // of the current one; elsewhere (CI, logs) one line per sequence.
+    let bar = std::io::IsTerminal::is_terminal(&std::io::stderr()).then(|| {
+        let n: usize = datasets
+            .iter()
+            .map(|d| {
+                let k = args
+                    .num_seqs
+                    .map_or(d.sequences.len(), |n| n.min(d.sequences.len()));
+                args.shard.map_or(k, |(s, n)| (k + n - 1 - s) / n)
+            })
+            .sum();
+        let bar = indicatif::ProgressBar::new(n as u64);
+        let style = indicatif::ProgressStyle::with_template(
+            "[{elapsed_precise}] {bar:30} {pos}/{len} sequences, ETA {eta} | {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
+        bar.set_style(style);
+        bar
+    });
     for mut ds in datasets {
         if let Some(n) = args.num_seqs {
             ds.sequences.truncate(n);
@@ -292,8 +312,15 @@ pub async fn run(args: BenchmarkArgs) -> anyhow::Result<()> {
         for (i, (name, dir)) in mine.iter().enumerate() {
             let tag = format!("[{}/{total}] {}/{name}", i + 1, ds.name);
             let seq_out = out.join(ds.name).join(name);
+            let say = |line: String| match &bar {
+                Some(b) => b.println(line),
+                None => eprintln!("{line}"),
+            };
             if seq_out.join(RESULT_FILE).is_file() {
-                eprintln!("{tag}: done earlier, skipped");
+                say(format!("{tag}: done earlier, skipped"));
+                if let Some(b) = &bar {
+                    b.inc(1);
+                }
                 continue;
             }
             std::fs::create_dir_all(&seq_out)
@@ -301,7 +328,7 @@ pub async fn run(args: BenchmarkArgs) -> anyhow::Result<()> {
             let _ = std::fs::remove_file(seq_out.join(SKIPPED_FILE));
             let t0 = Instant::now();
             let outcome = match dir {
-                Some(d) => run_sequence(&args, &ds, name, d, &seq_out).await,
+                Some(d) => run_sequence(&args, &ds, name, d, &seq_out, bar.clone()).await,
                 None => Err(anyhow::anyhow!(
                     "in the sequence list but not in {}",
                     ds.dir.display()
@@ -312,7 +339,7 @@ pub async fn run(args: BenchmarkArgs) -> anyhow::Result<()> {
             match outcome {
                 Ok(r) => {
                     write_json(&seq_out.join(RESULT_FILE), &r)?;
-                    eprintln!(
+                    say(format!(
                         "{tag}: {} snippets, snippet mAP {}, sequence mAP {}, acc {} ({:.0} s; ETA {:.0} s)",
                         r.snippets,
                         f3(r.snippet_map),
@@ -320,11 +347,11 @@ pub async fn run(args: BenchmarkArgs) -> anyhow::Result<()> {
                         f3(r.surface.map(|m| m.acc)),
                         t0.elapsed().as_secs_f64(),
                         eta
-                    );
+                    ));
                 }
                 Err(e) => {
                     let reason = format!("{e:#}");
-                    eprintln!("{tag}: skipped: {reason}");
+                    say(format!("{tag}: skipped: {reason}"));
                     write_json(
                         &seq_out.join(SKIPPED_FILE),
                         &SkippedSequence {
@@ -335,7 +362,13 @@ pub async fn run(args: BenchmarkArgs) -> anyhow::Result<()> {
                     )?;
                 }
             }
+            if let Some(b) = &bar {
+                b.inc(1);
+            }
         }
+    }
+    if let Some(b) = &bar {
+        b.finish_and_clear();
     }
     let data: Vec<String> = [&args.ase, &args.adt]
         .into_iter()
@@ -391,6 +424,7 @@ async fn run_sequence(
     name: &str,
     shards: &Path,
     out: &Path,
+    bar: Option<indicatif::ProgressBar>,
 ) -> anyhow::Result<SequenceResult> {
     let t0 = Instant::now();
     let rec = out.join("input.mcap");
@@ -438,9 +472,22 @@ async fn run_sequence(
     let end_s = args
         .num_snips
         .map(|m| 0.95 + args.stride * m.saturating_sub(1) as f64);
+    // The bar's message follows this sequence's replay (messages replayed of the total).
+    let seq_name = format!("{}/{name}", ds.name);
+    let monitor: Option<crate::demo::Monitor> = bar.map(|b| {
+        let f: crate::demo::Monitor = Box::new(move |st, _| {
+            b.set_message(format!(
+                "{seq_name}: {}/{} messages",
+                st.published, st.total
+            ));
+            false
+        });
+        f
+    });
     let opts = crate::demo::GraphOptions {
         quiet: true,
         end_s,
+        monitor,
         ..Default::default()
     };
     let report = crate::demo::run_graph(pipeline, opts).await?;
