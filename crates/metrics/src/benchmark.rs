@@ -27,7 +27,7 @@ pub const GT_OBBS_FILE: &str = "gt_scene_obbs.csv";
 /// One sequence's numbers (written as `result.json` in its folder).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SequenceResult {
-    /// `ase`, `adt` or `aeo`.
+    /// `ase`, `sim`, `adt` or `aeo`.
     pub dataset: String,
     /// The sequence's name (its folder in the dataset).
     pub sequence: String,
@@ -201,7 +201,7 @@ pub fn benchmark_markdown(
          scenes, one group per sequence (efm3d's `joint_metrics.json`). mAP over IoU \
          0.05:0.05:0.50; surface distances in metres, precision and recall at 5 cm.\n",
     );
-    for ds in ["ase", "adt", "aeo"] {
+    for ds in ["ase", "sim", "adt", "aeo"] {
         let rows = results.of(ds);
         if rows.is_empty() {
             continue;
@@ -218,8 +218,13 @@ pub fn benchmark_markdown(
             .find_map(|(_, r)| r.surface.map(|m| m.distance.name()))
             .unwrap_or("-");
         match ds {
-            "ase" => {
-                let _ = writeln!(s, "\n## ASE\n");
+            "ase" | "sim" => {
+                let title = if ds == "ase" {
+                    "ASE"
+                } else {
+                    "Simulated scenes (egovox sim; the paper's rows are ASE's, for scale only)"
+                };
+                let _ = writeln!(s, "\n## {title}\n");
                 s.push_str("| | snippet mAP | sequence mAP | Acc | Comp | Prec | Recal | sequences |\n|---|---|---|---|---|---|---|---|\n");
                 let _ = writeln!(
                     s,

@@ -13,7 +13,8 @@
 //! `ase_mesh` beside DIR). ADT: `DIR/<seq>/` sequence folders (video.vrs, aria_trajectory.csv,
 //! ...; VRS through projectaria-tools), the list from `adt_sequences.txt` when present, meshes
 //! `<seq>/gt_mesh.ply` in `--adt-meshes` (default `adt_mesh` beside DIR; rotated to z-up with the
-//! poses); its table is the surface one, as in the paper. Per sequence, OUT/<dataset>/<seq>/ holds the import (input.mcap, kept), the
+//! poses); its table is the surface one, as in the paper. `--sim DIR`: egovox's simulated scene
+//! folders (`scene_*`, each with its own mesh and visibility). Per sequence, OUT/<dataset>/<seq>/ holds the import (input.mcap, kept), the
 //! run's files (scene_obbs.csv, mesh.ply, report.json), gt_scene_obbs.csv and result.json; a
 //! sequence with a result.json is skipped, so an interrupted run resumes, and one that fails gets
 //! skipped.json with the reason and the run goes on. `--shard K/N` (K from 0) runs every N-th
@@ -51,6 +52,10 @@ pub struct BenchmarkArgs {
     /// ADT meshes, `<seq>/gt_mesh.ply` (default: `adt_mesh` beside --adt).
     #[arg(long)]
     pub adt_meshes: Option<PathBuf>,
+    /// Simulated scenes: a folder of ASE-layout scene folders (`egovox sim --split val`), each
+    /// with its own GT mesh and visibility.
+    #[arg(long)]
+    pub sim: Option<PathBuf>,
     /// AEO eval sequences (not run yet by this command; see docs/DATA.md).
     #[arg(long)]
     pub aeo: Option<PathBuf>,
@@ -171,7 +176,8 @@ impl Dataset {
     /// The GT mesh of a sequence, as efm3d names it.
     fn mesh(&self, sequence: &str) -> PathBuf {
         match self.kind {
-            ImportKind::Adt => self.meshes.join(sequence).join("gt_mesh.ply"),
+            // ADT's own folder; simulated scenes carry theirs (imported with the scene).
+            ImportKind::Adt | ImportKind::Ase => self.meshes.join(sequence).join("gt_mesh.ply"),
             _ => self.meshes.join(format!("scene_ply_{sequence}.ply")),
         }
     }
@@ -211,6 +217,24 @@ fn adt_sequences(dir: &Path) -> anyhow::Result<Vec<(String, Option<PathBuf>)>> {
         .filter_map(Result::ok)
         .map(|e| e.path())
         .filter(|p| p.is_dir() && is_seq(p))
+        .map(|p| {
+            let name = p
+                .file_name()
+                .map_or_else(String::new, |n| n.to_string_lossy().to_string());
+            (name, Some(p))
+        })
+        .collect();
+    v.sort();
+    Ok(v)
+}
+
+/// The scenes of a simulated split: every `scene_*` folder with a `trajectory.csv`, in name order.
+fn sim_sequences(dir: &Path) -> anyhow::Result<Vec<(String, Option<PathBuf>)>> {
+    let mut v: Vec<(String, Option<PathBuf>)> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| p.join("trajectory.csv").is_file())
         .map(|p| {
             let name = p
                 .file_name()
@@ -266,8 +290,17 @@ pub async fn run(args: BenchmarkArgs) -> anyhow::Result<()> {
             sequences: adt_sequences(adt)?,
         });
     }
+    if let Some(sim) = &args.sim {
+        datasets.push(Dataset {
+            name: "sim",
+            kind: ImportKind::Ase,
+            dir: sim.clone(),
+            meshes: sim.clone(),
+            sequences: sim_sequences(sim)?,
+        });
+    }
     if datasets.is_empty() {
-        bail!("name a dataset: --ase DIR and/or --adt DIR");
+        bail!("name a dataset: --ase DIR, --adt DIR and/or --sim DIR");
     }
     let started = Instant::now();
     let mut ran = 0usize;
@@ -370,7 +403,7 @@ pub async fn run(args: BenchmarkArgs) -> anyhow::Result<()> {
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
-    let data: Vec<String> = [&args.ase, &args.adt]
+    let data: Vec<String> = [&args.ase, &args.adt, &args.sim]
         .into_iter()
         .flatten()
         .map(|d| d.display().to_string())
@@ -432,7 +465,8 @@ async fn run_sequence(
     let kind = ds.kind;
     if !rec.is_file() {
         let options = ImportOptions {
-            gt_mesh: mesh.is_file().then(|| mesh.clone()),
+            // A scene folder imports its own gt_mesh.ply.
+            gt_mesh: (kind != ImportKind::Ase && mesh.is_file()).then(|| mesh.clone()),
             ..Default::default()
         };
         let partial = out.join("input.mcap.partial");
@@ -445,7 +479,7 @@ async fn run_sequence(
     }
     // The GT scene for the joint sequence-level mAP: ASE's static boxes (ADT is a surface
     // benchmark in EFM3D, and its boxes move).
-    if kind == ImportKind::Atek {
+    if matches!(kind, ImportKind::Atek | ImportKind::Ase) {
         import::export_obbs(&rec, "gt/obbs", &out.join(GT_OBBS_FILE))
             .context("writing the GT scene boxes")?;
     }
