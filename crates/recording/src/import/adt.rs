@@ -91,7 +91,7 @@ pub fn import_adt(
             "GT mesh {} rotated from ADT's Y-up world to z-up",
             mesh.display()
         ));
-        plan.push(start_ns, prio::SCENE, SceneItem::Mesh(msg));
+        plan.push(start_ns, prio::SCENE, SceneItem::Mesh(Box::new(msg)));
     }
     if src.join("segmentations.vrs").is_file() {
         diag.note("segmentations.vrs not imported: instance segmentation (no egovox topic)");
@@ -147,7 +147,7 @@ pub fn import_adt(
         }
         SceneItem::Mesh(mut msg) => {
             msg.header = sink.header(topics::GT_MESH, t);
-            sink.write(topics::GT_MESH, t, &msg)
+            sink.write(topics::GT_MESH, t, msg.as_ref())
         }
         SceneItem::Visible(instance_ids) => {
             let msg = v1::Visibility {
@@ -286,7 +286,7 @@ fn write_depth(
 enum SceneItem {
     Boxes(Vec<v1::OrientedBox>),
     Visible(Vec<i64>),
-    Mesh(v1::Mesh),
+    Mesh(Box<v1::Mesh>),
 }
 
 /// The objects visible per frame time for `gt/visible`: every `object_uid` of
