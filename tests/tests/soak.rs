@@ -1,5 +1,5 @@
 //! A bounded soak: `egovox soak` loops the demo recording through the whole pipeline (replayer,
-//! lifter, detector, occupancy, tracker, fuser, recorder, evaluator) for five minutes in
+//! lifter, detector, occupancy, tracker, fuser, recorder, evaluator) for six minutes in
 //! lockstep. After the warm-up the process's RSS grows less than 5 %, and no message is lost:
 //! every node that subscribes to a topic received everything published on it, and no queue
 //! dropped anything. The report (JSON and PNG) is checked for what a reader relies on. It runs
@@ -13,7 +13,7 @@ use std::time::Duration;
 use common::*;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn five_minutes_in_lockstep_without_growth_or_loss() {
+async fn six_minutes_in_lockstep_without_growth_or_loss() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("soak");
     let ns = unique_namespace("soak");
@@ -23,19 +23,22 @@ async fn five_minutes_in_lockstep_without_growth_or_loss() {
         &[
             "soak",
             "--duration",
-            "5m",
+            "6m",
             "--interval",
             "10s",
             // Lockstep runs a pass about every minute here (debug build): the fuser's grid and
-            // the caches fill during the first passes.
+            // the caches fill during the first passes, and RSS climbs for about 150 s before it
+            // levels off (an eight-minute run: 231 MB at 10 s, about 340 MB from 150 s on, then
+            // flat within +-7 %; last third against first third after 120 s: +1.3 %). The
+            // windows compared start after that ramp.
             "--warmup",
-            "120s",
+            "180s",
             "--pace",
             "lockstep",
             "--rate",
             "0",
             // A snippet a second: half the model work of the demo, so that even a loaded
-            // machine loops the recording within the five minutes.
+            // machine loops the recording within the six minutes.
             "--stride",
             "1.0",
             "--out",
@@ -53,13 +56,13 @@ async fn five_minutes_in_lockstep_without_growth_or_loss() {
     assert_eq!(report["pace"], "lockstep", "{}", context());
     assert!(
         report["passes"].as_u64().unwrap() >= 2,
-        "the recording must loop at least once in five minutes: {}",
+        "the recording must loop at least once in six minutes: {}",
         context()
     );
     // One sample per 10 s window plus the one after the drain.
     let samples = report["samples"].as_array().unwrap();
     assert!(
-        (30..=33).contains(&samples.len()),
+        (36..=39).contains(&samples.len()),
         "{} samples: {}",
         samples.len(),
         context()
@@ -122,7 +125,7 @@ async fn five_minutes_in_lockstep_without_growth_or_loss() {
         .unwrap_or_else(|| panic!("the lifter published no volumes: {}", context()));
     assert!(
         lifted > 60,
-        "{lifted} volumes in five minutes: {}",
+        "{lifted} volumes in six minutes: {}",
         context()
     );
     for stage in ["detector", "occupancy"] {
