@@ -252,4 +252,15 @@ fn damaged_shards_keep_their_good_samples() {
     )
     .unwrap_err();
     assert!(e.to_string().contains("no ATEK WebDataset shards"), "{e}");
+
+    // A dataset root with sequence folders says so.
+    let root = tmp.path().join("ase_eval");
+    std::fs::create_dir_all(root.join("81022")).unwrap();
+    std::fs::copy(
+        seq_dir().join("shards-0000.tar"),
+        root.join("81022/shards-0000.tar"),
+    )
+    .unwrap();
+    let e = import_atek(&root, &tmp.path().join("r.mcap"), &ImportOptions::default()).unwrap_err();
+    assert!(e.to_string().contains("1 sub-folders hold some"), "{e}");
 }

@@ -101,9 +101,24 @@ pub fn import_atek(
     let mut diag = Diagnostics::new(options.strict);
     let shards = wds::list_shards(src).map_err(|e| ImportError::io(src, e))?;
     if shards.is_empty() {
+        // A dataset root (efm3d's ase_eval/) holds one folder of shards per sequence.
+        let nested = std::fs::read_dir(src)
+            .map_err(|e| ImportError::io(src, e))?
+            .filter_map(Result::ok)
+            .map(|e| e.path())
+            .filter(|p| wds::list_shards(p).is_ok_and(|s| !s.is_empty()))
+            .count();
+        let detail = if nested > 0 {
+            format!(
+                "no ATEK WebDataset shards (*.tar) in the folder, but {nested} sub-folders hold some: \
+                 import one sequence folder at a time, or run `egovox benchmark --ase` over this one"
+            )
+        } else {
+            "no ATEK WebDataset shards (*.tar) in the folder".into()
+        };
         return Err(ImportError::Empty {
             path: src.to_path_buf(),
-            detail: "no ATEK WebDataset shards (*.tar) in the folder".into(),
+            detail,
         });
     }
     let mut merged = Merged::default();
