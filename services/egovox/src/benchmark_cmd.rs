@@ -113,42 +113,16 @@ fn parse_shard(s: &str) -> Result<(usize, usize), String> {
     Ok((k, n))
 }
 
-/// The sequences of an ASE eval folder: `ase_splits.json`'s `test_sequences` when the folder or
-/// its parent has one, else every sub-folder with shards; each with its folder (None when the
-/// list names one that is not there).
-fn ase_sequences(dir: &Path) -> anyhow::Result<Vec<(String, Option<PathBuf>)>> {
-    let splits = [dir.join("ase_splits.json"), dir.join("../ase_splits.json")]
-        .into_iter()
-        .find(|p| p.is_file());
-    let has_shards = |d: &Path| {
-        std::fs::read_dir(d).is_ok_and(|r| {
-            r.filter_map(Result::ok)
-                .any(|e| e.path().extension().is_some_and(|x| x == "tar"))
-        })
-    };
-    if let Some(p) = splits {
-        let v: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?,
-        )
-        .with_context(|| format!("{} is not JSON", p.display()))?;
-        let list = v["test_sequences"]
-            .as_array()
-            .with_context(|| format!("{}: no `test_sequences` list", p.display()))?;
-        return Ok(list
-            .iter()
-            .map(|s| {
-                let name = s.as_str().map_or_else(|| s.to_string(), str::to_string);
-                let d = dir.join(&name);
-                let found = has_shards(&d).then_some(d);
-                (name, found)
-            })
-            .collect());
-    }
-    let mut v: Vec<(String, Option<PathBuf>)> = std::fs::read_dir(dir)
+/// A dataset's sequences: each with its folder (None when a list names one that is not there).
+type Sequences = Vec<(String, Option<PathBuf>)>;
+
+/// The sub-folders of `dir` that `is_seq` accepts, by name, in name order.
+fn folders_where(dir: &Path, is_seq: impl Fn(&Path) -> bool) -> anyhow::Result<Sequences> {
+    let mut v: Sequences = std::fs::read_dir(dir)
         .with_context(|| format!("reading {}", dir.display()))?
         .filter_map(Result::ok)
         .map(|e| e.path())
-        .filter(|p| p.is_dir() && has_shards(p))
+        .filter(|p| p.is_dir() && is_seq(p))
         .map(|p| {
             let name = p
                 .file_name()
@@ -160,6 +134,52 @@ fn ase_sequences(dir: &Path) -> anyhow::Result<Vec<(String, Option<PathBuf>)>> {
     Ok(v)
 }
 
+/// Sequences named by a list, each with its folder under `dir` when `is_seq` accepts it.
+fn listed(dir: &Path, names: Vec<String>, is_seq: impl Fn(&Path) -> bool) -> Sequences {
+    names
+        .into_iter()
+        .map(|name| {
+            let d = dir.join(&name);
+            let found = is_seq(&d).then_some(d);
+            (name, found)
+        })
+        .collect()
+}
+
+/// `name` in `dir` or beside it (its parent), when there is one.
+fn list_file(dir: &Path, name: &str) -> Option<PathBuf> {
+    [dir.join(name), dir.join("..").join(name)]
+        .into_iter()
+        .find(|p| p.is_file())
+}
+
+/// Whether a folder holds WebDataset shards.
+fn has_shards(d: &Path) -> bool {
+    std::fs::read_dir(d).is_ok_and(|r| {
+        r.filter_map(Result::ok)
+            .any(|e| e.path().extension().is_some_and(|x| x == "tar"))
+    })
+}
+
+/// The sequences of an ASE eval folder: `ase_splits.json`'s `test_sequences` when the folder or
+/// its parent has one, else every sub-folder with shards.
+fn ase_sequences(dir: &Path) -> anyhow::Result<Sequences> {
+    let Some(p) = list_file(dir, "ase_splits.json") else {
+        return folders_where(dir, has_shards);
+    };
+    let v: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?,
+    )
+    .with_context(|| format!("{} is not JSON", p.display()))?;
+    let names = v["test_sequences"]
+        .as_array()
+        .with_context(|| format!("{}: no `test_sequences` list", p.display()))?
+        .iter()
+        .map(|s| s.as_str().map_or_else(|| s.to_string(), str::to_string))
+        .collect();
+    Ok(listed(dir, names, has_shards))
+}
+
 /// One dataset of a benchmark run.
 struct Dataset {
     /// `ase` or `adt` (the folder under OUT and the table).
@@ -168,8 +188,7 @@ struct Dataset {
     kind: ImportKind,
     dir: PathBuf,
     meshes: PathBuf,
-    /// Each sequence with its folder (None when a list names one that is not there).
-    sequences: Vec<(String, Option<PathBuf>)>,
+    sequences: Sequences,
 }
 
 impl Dataset {
@@ -189,61 +208,25 @@ fn beside(dir: &Path, name: &str) -> PathBuf {
 }
 
 /// The sequences of an ADT eval folder: `adt_sequences.txt` (one name per line) in the folder
-/// or beside it when present, else every sub-folder with a `video.vrs`, in name order.
-fn adt_sequences(dir: &Path) -> anyhow::Result<Vec<(String, Option<PathBuf>)>> {
+/// or beside it when present, else every sub-folder with a `video.vrs`.
+fn adt_sequences(dir: &Path) -> anyhow::Result<Sequences> {
     let is_seq = |d: &Path| d.join("video.vrs").is_file();
-    let list = [
-        dir.join("adt_sequences.txt"),
-        dir.join("../adt_sequences.txt"),
-    ]
-    .into_iter()
-    .find(|p| p.is_file());
-    if let Some(p) = list {
-        let text =
-            std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
-        return Ok(text
-            .lines()
-            .map(str::trim)
-            .filter(|l| !l.is_empty() && !l.starts_with('#'))
-            .map(|name| {
-                let d = dir.join(name);
-                let found = is_seq(&d).then_some(d);
-                (name.to_string(), found)
-            })
-            .collect());
-    }
-    let mut v: Vec<(String, Option<PathBuf>)> = std::fs::read_dir(dir)
-        .with_context(|| format!("reading {}", dir.display()))?
-        .filter_map(Result::ok)
-        .map(|e| e.path())
-        .filter(|p| p.is_dir() && is_seq(p))
-        .map(|p| {
-            let name = p
-                .file_name()
-                .map_or_else(String::new, |n| n.to_string_lossy().to_string());
-            (name, Some(p))
-        })
+    let Some(p) = list_file(dir, "adt_sequences.txt") else {
+        return folders_where(dir, is_seq);
+    };
+    let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+    let names = text
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with('#'))
+        .map(str::to_string)
         .collect();
-    v.sort();
-    Ok(v)
+    Ok(listed(dir, names, is_seq))
 }
 
-/// The scenes of a simulated split: every `scene_*` folder with a `trajectory.csv`, in name order.
-fn sim_sequences(dir: &Path) -> anyhow::Result<Vec<(String, Option<PathBuf>)>> {
-    let mut v: Vec<(String, Option<PathBuf>)> = std::fs::read_dir(dir)
-        .with_context(|| format!("reading {}", dir.display()))?
-        .filter_map(Result::ok)
-        .map(|e| e.path())
-        .filter(|p| p.join("trajectory.csv").is_file())
-        .map(|p| {
-            let name = p
-                .file_name()
-                .map_or_else(String::new, |n| n.to_string_lossy().to_string());
-            (name, Some(p))
-        })
-        .collect();
-    v.sort();
-    Ok(v)
+/// The scenes of a simulated split: every sub-folder with a `trajectory.csv`.
+fn sim_sequences(dir: &Path) -> anyhow::Result<Sequences> {
+    folders_where(dir, |d| d.join("trajectory.csv").is_file())
 }
 
 /// Runs `egovox benchmark` (or its merge).
@@ -331,7 +314,7 @@ pub async fn run(args: BenchmarkArgs) -> anyhow::Result<()> {
         if ds.sequences.is_empty() {
             bail!("{}: no sequences found", ds.dir.display());
         }
-        let mine: Vec<(String, Option<PathBuf>)> = match args.shard {
+        let mine: Sequences = match args.shard {
             Some((k, n)) => ds
                 .sequences
                 .iter()

@@ -73,7 +73,7 @@ pub fn import_adt(
         }
     }
     if let Some(mesh) = &options.gt_mesh {
-        let mut msg = super::ply::read_ply(mesh)?;
+        let mut msg = super::read_gt_mesh(mesh, &mut diag)?;
         // ADT's meshes are in its Y-up world, as its poses: (x, y, z) -> (x, -z, y).
         for v in msg.vertices.chunks_exact_mut(3) {
             let (y, z) = (v[1], v[2]);
@@ -85,8 +85,6 @@ pub fn import_adt(
             n[1] = -z;
             n[2] = y;
         }
-        diag.input(mesh).rows += 1;
-        diag.input(mesh).used += 1;
         diag.note(format!(
             "GT mesh {} rotated from ADT's Y-up world to z-up",
             mesh.display()

@@ -28,7 +28,6 @@ use super::calib::{self, ase_rgb_calibration, read_calibration_json};
 use super::error::{ImportError, Location};
 use super::images;
 use super::obb_csv::{group_by_time, read_obb_csv_with};
-use super::ply::read_ply;
 use super::points::{self, PointCloud};
 use super::report::{Diagnostics, ImportReport};
 use super::sink::{Plan, Sink, prio, stream_rank};
@@ -343,9 +342,7 @@ pub fn import_ase(
                 sink.write(topics::GT_VISIBLE, t, &msg)?;
             }
             Item::Mesh => {
-                let mut msg = read_ply(&mesh)?;
-                diag.input(&mesh).rows += 1;
-                diag.input(&mesh).used += 1;
+                let mut msg = super::read_gt_mesh(&mesh, &mut diag)?;
                 msg.header = sink.header(topics::GT_MESH, t);
                 sink.write(topics::GT_MESH, t, &msg)?;
             }

@@ -240,9 +240,7 @@ pub fn import_atek(
             }
             Item::Mesh => {
                 let path = options.gt_mesh.as_ref().expect("planned with a mesh");
-                let mut msg = super::ply::read_ply(path)?;
-                diag.input(path).rows += 1;
-                diag.input(path).used += 1;
+                let mut msg = super::read_gt_mesh(path, &mut diag)?;
                 msg.header = sink.header(topics::GT_MESH, t);
                 sink.write(topics::GT_MESH, t, &msg)?;
             }

@@ -351,6 +351,14 @@ fn camera_frame(
     }
 }
 
+/// A GT mesh file for `gt/mesh` (header still to set), counted as one input row read and used.
+fn read_gt_mesh(path: &Path, diag: &mut Diagnostics) -> Result<v1::Mesh, ImportError> {
+    let msg = ply::read_ply(path)?;
+    diag.input(path).rows += 1;
+    diag.input(path).used += 1;
+    Ok(msg)
+}
+
 /// The stored form of an encoded frame (JPEG or PNG bytes) of `stream`: the bytes as they are,
 /// with the calibration rescaled to their size; or, when the options resize the stream or ask for
 /// re-encoding, decoded, resized and JPEG-encoded. `at` names the frame in errors.
