@@ -1,8 +1,8 @@
 //! A bounded soak: `egovox soak` loops the demo recording through the whole pipeline (replayer,
 //! lifter, detector, occupancy, tracker, fuser, recorder, evaluator) for six minutes in
-//! lockstep. After the warm-up the process's RSS grows less than 5 %, and no message is lost:
-//! every node that subscribes to a topic received everything published on it, and no queue
-//! dropped anything. The report (JSON and PNG) is checked for what a reader relies on. It runs
+//! lockstep. After the warm-up the live heap the process keeps grows less than 5 % (its RSS less
+//! than 15 %), and no message is lost: every node that subscribes to a topic received
+//! everything published on it, and no queue dropped anything. The report (JSON and PNG) is checked for what a reader relies on. It runs
 //! alone (see `.config/nextest.toml`): the growth it measures is this process's, not the load of
 //! tests beside it.
 
@@ -67,29 +67,56 @@ async fn six_minutes_in_lockstep_without_growth_or_loss() {
         samples.len(),
         context()
     );
-    // Growth is the median window peak of RSS, last third after the warm-up against the first
-    // (the report also has the window floors and the same for the live heap, printed on failure).
+    // Growth is the median over the last third of the windows after the warm-up against the
+    // first third (`egovox_metrics::stats::Growth`, unit-tested on flat, leaking and
+    // noisy series). A leak raises what the process keeps between snippets: the live heap's
+    // window floor (bytes allocated and not freed, counted by the process's own allocator). It
+    // is flat here after the warm-up: 127-133 MB from 120 s on in an eight-minute run, +2.95 %
+    // in a loaded CI run. RSS adds what glibc keeps of freed memory in its arenas, which follows
+    // how the snippets' transient buffers happen to overlap: with that flat heap its window
+    // peaks swung between 330 and 370 MB, and a 5 % bound on them failed at +5.9 % while the
+    // heap floor rose 2.95 %. So the heap floor is held to 5 %, and RSS to 15 %, which an
+    // allocator blow-up or buffers kept across snippets exceed.
     let (rss, heap) = (&report["rss"], &report["heap"]);
-    let growth = rss["growth"]
-        .as_f64()
-        .unwrap_or_else(|| panic!("no RSS growth measured: {}", context()));
+    let growth = |m: &serde_json::Value, k: &str| {
+        m[k]["growth"]
+            .as_f64()
+            .unwrap_or_else(|| panic!("no {k} growth measured: {}", context()))
+    };
+    let memory = || {
+        format!(
+            "RSS peak {} -> {} MB, floor {} -> {} MB; live heap peak {} -> {} MB, floor {} -> {} MB",
+            rss["peak"]["baseline_mb"],
+            rss["peak"]["end_mb"],
+            rss["floor"]["baseline_mb"],
+            rss["floor"]["end_mb"],
+            heap["peak"]["baseline_mb"],
+            heap["peak"]["end_mb"],
+            heap["floor"]["baseline_mb"],
+            heap["floor"]["end_mb"],
+        )
+    };
+    let kept = growth(heap, "floor");
     assert!(
-        growth < 0.05,
-        "RSS grew {:.1} % after the warm-up (peak {} -> {} MB, floor {} -> {} MB; live heap peak {} -> {} MB, floor {} -> {} MB): {}",
-        100.0 * growth,
-        rss["peak"]["baseline_mb"],
-        rss["peak"]["end_mb"],
-        rss["floor"]["baseline_mb"],
-        rss["floor"]["end_mb"],
-        heap["peak"]["baseline_mb"],
-        heap["peak"]["end_mb"],
-        heap["floor"]["baseline_mb"],
-        heap["floor"]["end_mb"],
+        kept < 0.05,
+        "the live heap floor grew {:.1} % after the warm-up ({}): {}",
+        100.0 * kept,
+        memory(),
+        context()
+    );
+    let resident = growth(rss, "peak");
+    assert!(
+        resident < 0.15,
+        "RSS grew {:.1} % after the warm-up ({}): {}",
+        100.0 * resident,
+        memory(),
         context()
     );
     for m in [rss, heap] {
         for k in ["peak", "floor"] {
-            assert!(m[k]["growth"].as_f64().is_some(), "{k}: {}", context());
+            for f in ["growth", "slope_mb_per_min", "per_hour"] {
+                assert!(m[k][f].as_f64().is_some(), "{k} {f}: {}", context());
+            }
         }
     }
     assert_eq!(

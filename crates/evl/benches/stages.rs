@@ -102,13 +102,6 @@ impl SimpleBackend for RuleWeights {
     }
 }
 
-/// The 1-minute, 5-minute and 15-minute load averages.
-fn load_average() -> String {
-    std::fs::read_to_string("/proc/loadavg")
-        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
-        .unwrap_or_else(|_| "unknown".into())
-}
-
 /// The simulated scene, made once under the cargo target's tmp folder (a process that loses a
 /// race to create it uses the winner's copy).
 fn scene_dir() -> Result<PathBuf> {
@@ -511,7 +504,7 @@ fn bench_lite(snippet: &Snippet, reps: usize) -> Result<()> {
 fn main() -> Result<()> {
     let opts = parse_opts()?;
     let started = Instant::now();
-    let load_start = load_average();
+    let load_start = egovox_metrics::host::load_average();
     let snippet = rgb_snippet()?;
     println!(
         "EVL per-stage benchmark: {} rayon threads, {} CPUs, load average {load_start} at start; \
@@ -535,7 +528,7 @@ fn main() -> Result<()> {
     }
     println!(
         "load average {} at the end; took {:.0} s",
-        load_average(),
+        egovox_metrics::host::load_average(),
         started.elapsed().as_secs_f64()
     );
     Ok(())

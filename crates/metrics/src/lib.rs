@@ -14,9 +14,11 @@ pub mod benchmark;
 pub mod bvh;
 pub mod detection;
 pub mod error;
+pub mod host;
 pub mod io;
 pub mod plot;
 pub mod report;
+pub mod stats;
 pub mod surface;
 
 pub use bvh::{ClosestPoint, TriangleBvh, closest_point_on_triangle};

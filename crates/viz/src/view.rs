@@ -284,13 +284,9 @@ fn hsv_to_rgb(h: f32, s: f32, v: f32) -> [f32; 3] {
 
 /// Percentile (0..=100) of unsorted values by nearest rank; None when empty.
 fn percentile(values: &VecDeque<f64>, p: f64) -> Option<f64> {
-    if values.is_empty() {
-        return None;
-    }
     let mut v: Vec<f64> = values.iter().copied().collect();
     v.sort_by(f64::total_cmp);
-    let rank = ((p / 100.0) * v.len() as f64).ceil() as usize;
-    Some(v[rank.clamp(1, v.len()) - 1])
+    egovox_metrics::stats::nearest_rank(&v, p / 100.0)
 }
 
 /// The boxes of a message, each checked; invalid boxes come back as reasons.

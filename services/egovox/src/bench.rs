@@ -31,6 +31,9 @@
 //! smoke tests (its numbers are noisy). The child process is killed when the measurement ends,
 //! whatever happens, and every wait is bounded.
 
+use egovox_metrics::host;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use std::future::Future;
 use std::io::Read as _;
 use std::path::{Path, PathBuf};
@@ -385,7 +388,7 @@ async fn replay_at_1x(seconds: f64) -> anyhow::Result<Vec<Vec<String>>> {
             .collect();
         let wall = last.0.duration_since(first.0).as_secs_f64();
         let span = last.1.saturating_sub(first.1) as f64 / 1e9;
-        let [p50, p99, max] = percentiles(&mut late_ms);
+        let [p50, p99, max] = egovox_metrics::stats::p50_p99_max(&mut late_ms);
         let min = late_ms.first().copied().unwrap_or(0.0);
         rows.push(vec![
             "subscriber (arrival)".to_string(),
@@ -673,29 +676,6 @@ fn write_throughput(
     })
 }
 
-/// A small deterministic pseudo-random generator (xorshift64*), for payload noise.
-struct Noise(u64);
-
-impl Noise {
-    fn new(seed: u64) -> Self {
-        Self(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
-    }
-
-    fn next_u64(&mut self) -> u64 {
-        let mut x = self.0;
-        x ^= x >> 12;
-        x ^= x << 25;
-        x ^= x >> 27;
-        self.0 = x;
-        x.wrapping_mul(0x2545_F491_4F6C_DD1D)
-    }
-
-    /// Uniform in [0, 1).
-    fn unit(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
-
 /// `count` encoded 240x240 RGB8 rgb-camera frames: the testgen gradient plus noise of +-8 per
 /// byte (sensor noise makes real images compress far less than a clean gradient).
 fn camera_frame_pool(count: usize) -> Vec<Vec<u8>> {
@@ -726,11 +706,11 @@ fn camera_frame_pool(count: usize) -> Vec<Vec<u8>> {
     (0..count)
         .map(|k| {
             let mut data = testgen::image_pattern(0, k as u32, w, h, 3);
-            let mut noise = Noise::new(k as u64 + 1);
+            let mut noise = ChaCha8Rng::seed_from_u64(k as u64 + 1);
             let mut bits = 0u64;
             for (i, px) in data.iter_mut().enumerate().skip(8) {
                 if i % 8 == 0 {
-                    bits = noise.next_u64();
+                    bits = noise.random::<u64>();
                 }
                 let r = (bits >> ((i % 8) * 8)) as u8;
                 *px = px.wrapping_add(r % 17).wrapping_sub(8);
@@ -767,7 +747,7 @@ fn camera_frame_pool(count: usize) -> Vec<Vec<u8>> {
 fn points_pool(count: usize) -> Vec<Vec<u8>> {
     (0..count)
         .map(|k| {
-            let mut noise = Noise::new(0x5EED_0000 + k as u64);
+            let mut noise = ChaCha8Rng::seed_from_u64(0x5EED_0000 + k as u64);
             let mut msg = v1::PointObservations {
                 header: Some(v1::Header {
                     stamp_ns: 1_000_000_000 + k as i64 * 10_000_000,
@@ -775,22 +755,23 @@ fn points_pool(count: usize) -> Vec<Vec<u8>> {
                     recording_id: "bench".into(),
                 }),
                 camera_center_world: Some(v1::Vec3 {
-                    x: noise.unit() * 4.0 - 2.0,
-                    y: noise.unit() * 4.0 - 2.0,
+                    x: noise.random::<f64>() * 4.0 - 2.0,
+                    y: noise.random::<f64>() * 4.0 - 2.0,
                     z: 1.6,
                 }),
                 stream: "slam-left".into(),
                 ..Default::default()
             };
             while msg.encoded_len() < KIB {
-                msg.uid.push(noise.next_u64() % 100_000);
+                msg.uid.push(noise.random::<u64>() % 100_000);
                 for _ in 0..3 {
-                    msg.xyz_world.push((noise.unit() * 8.0 - 4.0) as f32);
+                    msg.xyz_world
+                        .push((noise.random::<f64>() * 8.0 - 4.0) as f32);
                 }
-                msg.inv_dist_std.push((noise.unit() * 0.05) as f32);
-                msg.dist_std.push((noise.unit() * 0.02) as f32);
-                msg.uv.push((noise.unit() * 640.0) as f32);
-                msg.uv.push((noise.unit() * 480.0) as f32);
+                msg.inv_dist_std.push((noise.random::<f64>() * 0.05) as f32);
+                msg.dist_std.push((noise.random::<f64>() * 0.02) as f32);
+                msg.uv.push((noise.random::<f64>() * 640.0) as f32);
+                msg.uv.push((noise.random::<f64>() * 480.0) as f32);
             }
             msg.encode_to_vec()
         })
@@ -1286,7 +1267,7 @@ impl Driver {
         };
         let secs = t0.elapsed().as_secs_f64();
         Ok(Measurement {
-            latency_us: percentiles(&mut half_rtt_us),
+            latency_us: egovox_metrics::stats::p50_p99_max(&mut half_rtt_us),
             pings,
             pings_shm,
             pongs_shm,
@@ -1296,19 +1277,6 @@ impl Driver {
             shm: matches!(source, PayloadSource::Shm(_)),
         })
     }
-}
-
-/// p50, p99 and max (nearest rank); zeros for no samples.
-fn percentiles(v: &mut [f64]) -> [f64; 3] {
-    if v.is_empty() {
-        return [0.0; 3];
-    }
-    v.sort_by(f64::total_cmp);
-    let rank = |q: f64| {
-        let i = (q * v.len() as f64).ceil() as usize;
-        v[i.clamp(1, v.len()) - 1]
-    };
-    [rank(0.5), rank(0.99), v[v.len() - 1]]
 }
 
 /// The echo subscriptions: ping -> pong, and a counter of bursts.
@@ -1506,23 +1474,16 @@ impl Machine {
                 || "unknown".into(),
                 |kb| format!("{:.1} GiB", kb / (1024.0 * 1024.0)),
             );
-        let load = load_average();
+        let load = host::load_average();
         Self {
             cpus: std::thread::available_parallelism().map_or(0, |n| n.get()),
             cpu_model,
             memory,
             load,
-            date: utc_now(),
+            date: host::utc_now(),
             commit: git_commit().unwrap_or_else(|| "unknown".into()),
         }
     }
-}
-
-/// The 1, 5 and 15 minute load averages (other work on the machine skews the numbers).
-fn load_average() -> String {
-    std::fs::read_to_string("/proc/loadavg")
-        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
-        .unwrap_or_else(|_| "unknown".into())
 }
 
 /// Short commit of the source tree this binary was built from, `+dirty` with local changes.
@@ -1545,35 +1506,6 @@ fn git_commit() -> Option<String> {
     Some(if dirty { format!("{rev}+dirty") } else { rev })
 }
 
-fn utc_now() -> String {
-    let secs = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs());
-    let (y, m, d) = civil_from_days((secs / 86_400) as i64);
-    let s = secs % 86_400;
-    format!(
-        "{y:04}-{m:02}-{d:02} {:02}:{:02}:{:02} UTC",
-        s / 3600,
-        s / 60 % 60,
-        s % 60
-    )
-}
-
-/// Proleptic Gregorian (year, month, day) of a day count since 1970-01-01.
-fn civil_from_days(days: i64) -> (i64, u32, u32) {
-    // Shift to a calendar whose years start on March 1st, in 400-year eras from 0000-03-01.
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z.rem_euclid(146_097);
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let day = (doy - (153 * mp + 2) / 5 + 1) as u32;
-    let month = (if mp < 10 { mp + 3 } else { mp - 9 }) as u32;
-    let year = yoe + era * 400 + i64::from(month <= 2);
-    (year, month, day)
-}
-
 fn render_report(machine: &Machine, plan: &Plan, tables: &[Table], elapsed: Duration) -> String {
     let mut out = String::from("# egovox bench\n\n");
     let build = if cfg!(debug_assertions) {
@@ -1587,7 +1519,7 @@ fn render_report(machine: &Machine, plan: &Plan, tables: &[Table], elapsed: Dura
         machine.cpu_model,
         machine.memory,
         machine.load,
-        load_average()
+        host::load_average()
     ));
     out.push_str(&format!(
         "- date: {}, commit {}, egovox {}, {build}\n",
@@ -1615,23 +1547,6 @@ fn render_report(machine: &Machine, plan: &Plan, tables: &[Table], elapsed: Dura
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn civil_dates() {
-        assert_eq!(civil_from_days(0), (1970, 1, 1));
-        assert_eq!(civil_from_days(59), (1970, 3, 1));
-        assert_eq!(civil_from_days(11_016), (2000, 2, 29));
-        assert_eq!(civil_from_days(19_723), (2024, 1, 1));
-        assert_eq!(civil_from_days(-1), (1969, 12, 31));
-    }
-
-    #[test]
-    fn percentiles_nearest_rank() {
-        let mut v: Vec<f64> = (1..=100).rev().map(f64::from).collect();
-        assert_eq!(percentiles(&mut v), [50.0, 99.0, 100.0]);
-        assert_eq!(percentiles(&mut []), [0.0; 3]);
-        assert_eq!(percentiles(&mut [7.0]), [7.0; 3]);
-    }
 
     #[test]
     fn burst_count_roundtrip() {

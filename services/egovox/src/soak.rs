@@ -10,6 +10,7 @@
 //! what a stage cannot keep up with (superseded clock ticks among them), and the report says
 //! how much, per node and topic.
 
+use egovox_metrics::stats::Growth;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -505,56 +506,51 @@ fn summarize(
     let after: Vec<&Sample> = running.iter().filter(|s| s.t_s >= args.warmup).collect();
     let max_rss = samples.iter().map(|s| s.rss_peak_mb).fold(0.0, f64::max);
     let max_heap = samples.iter().map(|s| s.heap_peak_mb).fold(0.0, f64::max);
-    let third = after.len() / 3;
-    let (rss, heap) = if third >= 2 {
-        let (first, last) = (&after[..third], &after[after.len() - third..]);
-        let growth = |get: fn(&Sample) -> f64| {
-            let median = |w: &[&Sample]| {
-                let mut v: Vec<f64> = w.iter().map(|s| get(s)).collect();
-                v.sort_by(f64::total_cmp);
-                v[v.len() / 2]
-            };
-            let (b, e) = (median(first), median(last));
-            json!({ "baseline_mb": b, "end_mb": e, "growth": (e - b) / b.max(1e-9) })
-        };
-        let measure = |floor: serde_json::Value, peak: serde_json::Value, max_mb: f64, of: &str| {
-            json!({
-                "growth": peak["growth"],
-                "floor": floor,
-                "peak": peak,
-                "max_mb": max_mb,
-                "baseline_t_s": [first[0].t_s, first[third - 1].t_s],
-                "end_t_s": [last[0].t_s, last[third - 1].t_s],
-                "method": format!(
-                    "{of}: median window peak (and floor) of the last third of the samples after \
-                     the warm-up vs the first third; growth is the peak's"
-                ),
-            })
-        };
+    let series = |get: fn(&Sample) -> f64| -> (Vec<f64>, Vec<f64>) {
         (
-            measure(
-                growth(|s| s.rss_floor_mb),
-                growth(|s| s.rss_peak_mb),
-                max_rss,
-                "resident set",
-            ),
-            measure(
-                growth(|s| s.heap_floor_mb),
-                growth(|s| s.heap_peak_mb),
-                max_heap,
-                "live heap bytes (allocated, not freed)",
-            ),
+            after.iter().map(|s| s.t_s).collect(),
+            after.iter().map(|s| get(s)).collect(),
         )
-    } else {
-        let none = |max_mb: f64| {
-            json!({
+    };
+    let measure =
+        |floor: (Vec<f64>, Vec<f64>), peak: (Vec<f64>, Vec<f64>), max_mb: f64, of: &str| match (
+            Growth::of(&floor.0, &floor.1),
+            Growth::of(&peak.0, &peak.1),
+        ) {
+            (Some(floor), Some(peak)) => {
+                let third = after.len() / 3;
+                json!({
+                    "growth": peak.growth,
+                    "floor": floor,
+                    "peak": peak,
+                    "max_mb": max_mb,
+                    "baseline_t_s": [after[0].t_s, after[third - 1].t_s],
+                    "end_t_s": [after[after.len() - third].t_s, after[after.len() - 1].t_s],
+                    "method": format!(
+                        "{of}: median window peak (and floor) of the last third of the samples \
+                         after the warm-up vs the first third, and the Theil-Sen slope over all \
+                         of them; growth is the peak's"
+                    ),
+                })
+            }
+            _ => json!({
                 "max_mb": max_mb,
                 "growth": null,
                 "note": "fewer than 6 samples after the warm-up: growth not measured",
-            })
+            }),
         };
-        (none(max_rss), none(max_heap))
-    };
+    let rss = measure(
+        series(|s| s.rss_floor_mb),
+        series(|s| s.rss_peak_mb),
+        max_rss,
+        "resident set",
+    );
+    let heap = measure(
+        series(|s| s.heap_floor_mb),
+        series(|s| s.heap_peak_mb),
+        max_heap,
+        "live heap bytes (allocated, not freed)",
+    );
     let mut stages = serde_json::Map::new();
     for n in nodes {
         let h = n.latency_histogram();
@@ -631,13 +627,15 @@ fn print_summary(s: &serde_json::Value) {
     );
     let memory = |name: &str, m: &serde_json::Value| match m["growth"].as_f64() {
         Some(_) => println!(
-            "  {name}: window floor {:.0} -> {:.0} MB ({:+.2} %), window peak {:.0} -> {:.0} MB ({:+.2} %), first vs last third after the warm-up (from {:.0} s); max {:.0} MB",
+            "  {name}: window floor {:.0} -> {:.0} MB ({:+.2} %, {:+.2} MB/min), window peak {:.0} -> {:.0} MB ({:+.2} %, {:+.2} MB/min), first vs last third after the warm-up (from {:.0} s) and Theil-Sen slope; max {:.0} MB",
             f(&m["floor"]["baseline_mb"]),
             f(&m["floor"]["end_mb"]),
             100.0 * f(&m["floor"]["growth"]),
+            f(&m["floor"]["slope_mb_per_min"]),
             f(&m["peak"]["baseline_mb"]),
             f(&m["peak"]["end_mb"]),
             100.0 * f(&m["peak"]["growth"]),
+            f(&m["peak"]["slope_mb_per_min"]),
             f(&m["baseline_t_s"][0]),
             f(&m["max_mb"]),
         ),
