@@ -11,10 +11,10 @@
 use std::collections::HashSet;
 
 use egovox_fuzz::{remove_file, scratch_subdir, selector, split_parts, write_file};
-use egovox_recording::import::fuzzing;
-use egovox_recording::import::points::{self, EFM3D_MAX_DIST_STD, EFM3D_MAX_INV_DIST_STD};
-use egovox_recording::import::trajectory::{r_zup_yup_matrix, read_mps_trajectory};
-use egovox_recording::import::{Diagnostics, obb_csv, read_obb_csv};
+use egovox_import::fuzzing;
+use egovox_aria::points::{self, EFM3D_MAX_DIST_STD, EFM3D_MAX_INV_DIST_STD};
+use egovox_aria::trajectory::{r_zup_yup_matrix, read_mps_trajectory};
+use egovox_aria::{Diagnostics, obb_csv, read_obb_csv};
 use libfuzzer_sys::fuzz_target;
 
 fn obb(data: &[u8]) {

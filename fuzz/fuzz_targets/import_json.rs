@@ -11,10 +11,11 @@
 use egovox_fuzz::{scratch_subdir, selector, write_file};
 use egovox_geom::CameraCalibration;
 use egovox_proto::v1;
-use egovox_recording::import::calib::{
+use egovox_aria::calib::{
     default_geometry, read_calibration_json, read_online_calibration,
 };
-use egovox_recording::import::{Diagnostics, fuzzing};
+use egovox_aria::Diagnostics;
+use egovox_import::fuzzing;
 use libfuzzer_sys::fuzz_target;
 
 /// A calibration survives the trip through its wire form (what the importers write).

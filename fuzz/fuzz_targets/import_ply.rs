@@ -6,7 +6,7 @@
 
 #![no_main]
 
-use egovox_recording::import::fuzzing;
+use egovox_import::fuzzing;
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {

@@ -9,7 +9,8 @@
 use std::collections::BTreeMap;
 
 use egovox_fuzz::{scratch_subdir, split_parts, write_file};
-use egovox_recording::import::{Diagnostics, fuzzing};
+use egovox_aria::Diagnostics;
+use egovox_import::fuzzing;
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {

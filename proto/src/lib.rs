@@ -12,9 +12,11 @@ pub mod v1 {
 }
 
 pub mod convert;
+pub mod depth;
 pub mod retime;
 pub mod taxonomy;
 pub mod topics;
+pub mod volume;
 
 pub use prost::Message;
 

@@ -12,9 +12,9 @@ use egovox_evl::live::{
     LiveError, SnippetWindow, WindowConfig, decode_frame, grid_spec, voxel_grid, world_boxes,
 };
 use egovox_evl::net3d::{DecodeConfig, voxel_to_obbs};
+use egovox_import::{ImportOptions, import_ase};
 use egovox_proto::v1;
 use egovox_recording::RecordingReader;
-use egovox_recording::import::{ImportOptions, import_ase};
 use egovox_sim::{SimConfig, simulate};
 use nalgebra::Vector3;
 

@@ -72,7 +72,7 @@ pub enum MetricsError {
     },
     /// A box or mesh file could not be read or parsed (the message names file, line and column).
     #[error(transparent)]
-    Read(#[from] egovox_recording::import::ImportError),
+    Read(#[from] egovox_aria::FormatError),
     /// A file could not be written.
     #[error("cannot write ({source}): {}", path.display())]
     Write {

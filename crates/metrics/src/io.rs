@@ -5,8 +5,8 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
+use egovox_aria::{ply, read_obb_csv};
 use egovox_geom::Obb;
-use egovox_recording::import::{ply, read_obb_csv};
 
 use crate::detection::{Detection, EvalGroup, GroundTruth};
 use crate::error::MetricsError;

@@ -3,11 +3,11 @@
 
 use std::path::{Path, PathBuf};
 
+use egovox_aria::OBB_CSV_HEADER;
 use egovox_metrics::{
     DetectionEvalConfig, SurfaceEvalConfig, Taxonomy, evaluate_obb_files, evaluate_ply_files,
     pair_by_time, read_obb_boxes, read_ply_mesh,
 };
-use egovox_recording::import::OBB_CSV_HEADER;
 
 /// A row of efm3d's CSV: an axis-aligned box of side 1 at (x, 0, 0).
 fn row(t: i64, x: f64, name: &str, sem_id: i32, prob: f64) -> String {

@@ -11,16 +11,13 @@
 #![warn(missing_docs)]
 
 mod codec;
-pub mod depth;
 mod error;
-pub mod import;
 mod inspect;
 mod messages;
 mod pipeline;
 mod reader;
 pub mod testgen;
 mod topic_filter;
-pub mod volume;
 mod wire;
 mod writer;
 

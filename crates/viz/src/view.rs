@@ -653,7 +653,7 @@ impl SceneView {
         }
         let grid = v.grid.as_ref().ok_or("occupancy without grid")?;
         let grid = VoxelGridSpec::try_from(grid).map_err(|e| format!("occupancy grid: {e}"))?;
-        let values = egovox_recording::volume::decode_volume_f32(v).map_err(|e| e.to_string())?;
+        let values = egovox_proto::volume::decode_volume_f32(v).map_err(|e| e.to_string())?;
         self.occupancy = Some(Arc::new(OccupancyView {
             stamp_ns: v.header.as_ref().map_or(0, |h| h.stamp_ns),
             grid,

@@ -111,7 +111,7 @@ fn recording_exports_to_foxglove_schemas() {
         }
     }
     let grid = VoxelGridSpec::evl_default(Se3::identity(), 4).unwrap();
-    let vol = egovox_recording::volume::encode_volume_f32(
+    let vol = egovox_proto::volume::encode_volume_f32(
         header(1_000_000_000).unwrap(),
         (&grid).into(),
         1,

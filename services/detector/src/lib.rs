@@ -17,8 +17,8 @@ use egovox_evl::cpu::HeadSet;
 use egovox_evl::live::{voxel_grid, world_boxes};
 use egovox_evl::model::{EvlModel, ModelFiles};
 use egovox_geom::VoxelGridSpec;
+use egovox_proto::volume::decode_volume_f32;
 use egovox_proto::{taxonomy, topics, v1};
-use egovox_recording::volume::decode_volume_f32;
 
 /// Detector node options (one to one with `egovox node detector` flags).
 #[derive(Clone)]

@@ -98,13 +98,13 @@ fn import(scene: &Path, out: &Path) -> anyhow::Result<()> {
     if out.exists() {
         return Ok(());
     }
-    let options = egovox_recording::import::ImportOptions {
+    let options = egovox_import::ImportOptions {
         depth_every: 5,
         depth_streams: Some(vec!["rgb".into()]),
         depth_encoding: egovox_proto::v1::DepthEncoding::PngU16Mm,
         ..Default::default()
     };
-    egovox_recording::import::import_ase(scene, out, &options)
+    egovox_import::import_ase(scene, out, &options)
         .with_context(|| format!("importing {}", scene.display()))?;
     Ok(())
 }

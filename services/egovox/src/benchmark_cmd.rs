@@ -24,12 +24,12 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, bail};
+use egovox_import::{self as import, ImportKind, ImportOptions};
 use egovox_metrics::benchmark::{
     BenchmarkResults, GT_OBBS_FILE, RESULT_FILE, SKIPPED_FILE, SequenceResult, SkippedSequence,
     benchmark_markdown,
 };
 use egovox_metrics::{DetectionEvalConfig, SurfaceDistance, SurfaceMetrics};
-use egovox_recording::import::{self, ImportKind, ImportOptions};
 
 use crate::cli::{BusArgs, ModelArgs, PipelineArgs, SurfaceArg, ViewerAddrs};
 
@@ -450,6 +450,8 @@ async fn run_sequence(
         let options = ImportOptions {
             // A scene folder imports its own gt_mesh.ply.
             gt_mesh: (kind != ImportKind::Ase && mesh.is_file()).then(|| mesh.clone()),
+            // ADT images come through projectaria-tools ($EGOVOX_PYTHON, $EGOVOX_TOOLS_DIR).
+            python: egovox_aria::PythonConfig::from_env(),
             ..Default::default()
         };
         let partial = out.join("input.mcap.partial");

@@ -1,12 +1,13 @@
 //! `egovox import KIND SRC -o OUT.mcap` and `egovox export obbs REC.mcap --topic T -o boxes.csv`:
-//! flags mapped onto `egovox_recording::import`. Both commands are synchronous file work (the VRS
+//! flags mapped onto `egovox_import`. Both commands are synchronous file work (the VRS
 //! path also runs `python3 tools/vrs_export.py`); call them from a blocking context.
 
 use std::path::PathBuf;
 
 use anyhow::Context;
+use egovox_aria::PythonConfig;
+use egovox_import::{self as import, ImportKind, ImportOptions};
 use egovox_proto::v1;
-use egovox_recording::import::{self, ImportKind, ImportOptions, PythonConfig};
 
 /// Source layouts of `egovox import`.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -97,7 +98,8 @@ pub struct ImportArgs {
     /// Python interpreter with projectaria-tools (default $EGOVOX_PYTHON or python3).
     #[arg(long)]
     pub python: Option<PathBuf>,
-    /// Folder holding vrs_export.py (default $EGOVOX_TOOLS_DIR or the source tree's tools/).
+    /// Folder holding vrs_export.py (default $EGOVOX_TOOLS_DIR, else a tools/ folder above the
+    /// binary or the current directory, else the source tree's).
     #[arg(long)]
     pub tools_dir: Option<PathBuf>,
     /// GT mesh (PLY) for gt/mesh, for sources without one (ATEK: ase_mesh/scene_ply_<id>.ply).
@@ -151,10 +153,7 @@ pub fn run(args: ImportArgs) -> anyhow::Result<()> {
         pose_tolerance_ns: ms_to_ns(args.pose_tolerance_ms, "pose-tolerance-ms")?,
         max_pose_gap_ns: ms_to_ns(args.max_pose_gap_ms, "max-pose-gap-ms")?,
         pose_only_frames: !args.no_pose_frames,
-        python: PythonConfig {
-            python: args.python.clone(),
-            tools_dir: args.tools_dir.clone(),
-        },
+        python: PythonConfig::from_env().overridden(args.python.clone(), args.tools_dir.clone()),
         writer: egovox_recording::WriterOptions {
             compression_level: args.zstd_level,
             ..Default::default()

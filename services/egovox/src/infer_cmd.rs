@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, bail};
 use clap::Args;
 use egovox_bus::Pace;
-use egovox_recording::import::{self, ImportKind, ImportOptions};
+use egovox_import::{self as import, ImportKind, ImportOptions};
 
 use crate::cli::{BusArgs, ModelArgs, PipelineArgs, SurfaceArg, ViewerAddrs};
 
@@ -205,6 +205,8 @@ async fn import_input(input: &InferInput, rec: &Path) -> anyhow::Result<()> {
             mps.clone(),
             ImportOptions {
                 vrs: Some(vrs.clone()),
+                // The VRS comes through projectaria-tools ($EGOVOX_PYTHON, $EGOVOX_TOOLS_DIR).
+                python: egovox_aria::PythonConfig::from_env(),
                 ..Default::default()
             },
         ),

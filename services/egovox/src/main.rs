@@ -471,7 +471,7 @@ pub fn write_scene_csv(
     let file =
         std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
     let t = scene.header.as_ref().map_or(0, |h| h.stamp_ns);
-    egovox_recording::import::write_obb_rows(
+    egovox_aria::write_obb_rows(
         std::io::BufWriter::new(file),
         scene.boxes.iter().map(|b| (t, b)),
     )

@@ -16,9 +16,9 @@ use egovox_evl::data::{SceneData, SnippetOptions, VoxelGrid};
 use egovox_evl::eval::{
     SnippetEvalConfig, detections_from_rows, evaluate_snippets, snippet_end_frames,
 };
+use egovox_import::{ImportOptions, import_ase};
 use egovox_proto::{Named, topics, v1};
 use egovox_recording::RecordingReader;
-use egovox_recording::import::{ImportOptions, import_ase};
 
 fn workspace(rel: &str) -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))

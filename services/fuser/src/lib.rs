@@ -13,8 +13,8 @@ use std::sync::{Arc, Mutex};
 use anyhow::Context;
 use egovox_bus::{Input, NodeContext};
 use egovox_geom::{CameraCalibration, VoxelGridSpec};
+use egovox_proto::{depth::decode_depth_mm, volume::decode_volume_f32};
 use egovox_proto::{topics, v1};
-use egovox_recording::{depth::decode_depth_mm, volume::decode_volume_f32};
 use egovox_scene::{DepthKind, Mesh, OccupancyConfig, OccupancyFusion, TsdfConfig, TsdfFusion};
 
 /// What the fuser fuses.

@@ -17,8 +17,8 @@ use egovox_evl::cpu::InputAblation;
 use egovox_evl::data::{Stream, VoxelGrid};
 use egovox_evl::live::{SnippetWindow, WindowConfig, decode_frame, grid_spec};
 use egovox_evl::model::{EvlModel, ModelFiles};
+use egovox_proto::volume::encode_volume_f32;
 use egovox_proto::{topics, v1};
-use egovox_recording::volume::encode_volume_f32;
 
 /// Lifter node options (one to one with `egovox node lifter` flags).
 #[derive(Clone)]

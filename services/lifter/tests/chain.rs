@@ -10,8 +10,8 @@ use std::time::Duration;
 
 use egovox_bus::harness::Harness;
 use egovox_bus::{NodeContext, Pace};
+use egovox_import::{ImportOptions, import_ase};
 use egovox_proto::{topics, v1};
-use egovox_recording::import::{ImportOptions, import_ase};
 use egovox_sim::{SimConfig, simulate};
 
 mod common;

@@ -14,9 +14,9 @@ use egovox_evl::cpu::{HeadSet, InputAblation};
 use egovox_evl::data::{Snippet, Stream, VoxelGrid};
 use egovox_evl::live::{SnippetWindow, WindowConfig, decode_frame, world_boxes};
 use egovox_evl::model::{EvlModel, ModelFiles};
+use egovox_import::{ImportOptions, import_ase};
 use egovox_proto::{topics, v1};
 use egovox_recording::RecordingReader;
-use egovox_recording::import::{ImportOptions, import_ase};
 use egovox_sim::{SimConfig, simulate};
 
 mod common;

@@ -13,8 +13,8 @@ use egovox_bus::{Input, NodeContext};
 use egovox_detector::volume_input;
 use egovox_evl::cpu::HeadSet;
 use egovox_evl::model::{EvlModel, ModelFiles};
+use egovox_proto::volume::encode_volume_f32;
 use egovox_proto::{topics, v1};
-use egovox_recording::volume::encode_volume_f32;
 
 /// Occupancy node options (one to one with `egovox node occupancy` flags).
 #[derive(Clone)]

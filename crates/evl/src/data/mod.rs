@@ -98,7 +98,7 @@ pub enum DataError {
     Image { path: PathBuf, detail: String },
     /// An error of the Aria file readers (it names file, line and column).
     #[error(transparent)]
-    Import(#[from] egovox_recording::import::ImportError),
+    Import(#[from] egovox_aria::FormatError),
     /// A request that does not fit the scene (frame range, stream, sizes).
     #[error("{0}")]
     Request(String),

@@ -10,9 +10,8 @@
 use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 
+use egovox_aria::{Diagnostics, calib, obb_csv, points, trajectory};
 use egovox_geom::{CameraCalibration, Obb, Se3};
-use egovox_recording::import::report::Diagnostics;
-use egovox_recording::import::{calib, obb_csv, points, trajectory};
 
 use super::{DataError, Stream};
 

@@ -1,0 +1,719 @@
+//! Aria Digital Twin sequence folders.
+//!
+//! | input | topic |
+//! |---|---|
+//! | `video.vrs` camera-rgb, camera-slam-left/right + factory calibration + `aria_trajectory.csv` interpolated at the frame time | `sensor/{rgb,slam-left,slam-right}/frame` (JPEG) |
+//! | `depth_images.vrs` (when the sequence has it; z-depth u16 mm) | `gt/depth/{stream}` |
+//! | `3d_bounding_box.csv` + `scene_objects.csv` + `instances.json` | `gt/obbs` |
+//! | `2d_bounding_box.csv` (objects with a 2D box of visibility > 0, per timestamp) | `gt/visible` |
+//! | `--gt-mesh` PLY (efm3d's `adt_mesh/<seq>/gt_mesh.ply`, Y-up like the poses) | `gt/mesh` (z-up) |
+//!
+//! ADT's world is Y-up (gravity (0, -9.81, 0)); every pose (device and objects) is rotated to
+//! egovox's z-up world by [`r_zup_yup`]: `T_zup = R_zup_yup * T_yup`, R = +90 degrees about x,
+//! (x, y, z) -> (x, -z, y).
+//!
+//! Boxes: centre = `T_wo * ((min + max) / 2)`, size = `max - min` along the object's axes,
+//! rotation = the object's. Objects with a box and a pose are published; `gt/obbs` has one
+//! message per timestamp of the dynamic objects (static objects, timestamp -1, are in every
+//! message), or one at the trajectory start when every object is static. Categories map onto
+//! the ASE taxonomy where [`map_category`] knows them, else `class_id` -1 and the ADT category.
+//! `segmentations.vrs` and the skeleton/eye-gaze files are not imported.
+
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::path::Path;
+
+use egovox_geom::{Se3, se3_from_wxyz_t};
+use egovox_proto::{topics, v1};
+use nalgebra::{Translation3, Vector3};
+use serde_json::Value;
+
+use crate::ImportError;
+use crate::mps::{check_gravity, factory_of, write_vrs_frame};
+use crate::report::ImportReport;
+use crate::sink::{Plan, Sink, prio, stream_rank};
+use crate::{ImportKind, ImportOptions, frame_pose, source_dir};
+use egovox_aria::Diagnostics;
+use egovox_aria::calib::{CAMERA_LABELS, rescale_to, stream_of_label};
+use egovox_aria::csv::CsvReader;
+use egovox_aria::taxonomy::map_category;
+use egovox_aria::trajectory::{r_zup_yup, r_zup_yup_matrix, read_mps_trajectory, rotation_pose};
+use egovox_aria::vrs::{PixelType, VrsExport, VrsFrame, VrsSource};
+use egovox_aria::{FormatError, Location};
+
+/// Imports an ADT sequence folder into `out` (see the module docs for the mapping).
+pub fn import_adt(
+    src: &Path,
+    out: &Path,
+    options: &ImportOptions,
+) -> Result<ImportReport, ImportError> {
+    options.validate()?;
+    source_dir(src)?;
+    let mut diag = Diagnostics::new(options.strict);
+    let traj_path = src.join("aria_trajectory.csv");
+    if !traj_path.is_file() {
+        return Err(FormatError::MissingFile {
+            path: traj_path,
+            what: "the ADT device trajectory".into(),
+        }
+        .into());
+    }
+    let mut traj = read_mps_trajectory(&traj_path, &mut diag)?;
+    traj.rotate_world(&r_zup_yup_matrix());
+    check_gravity(&traj, &mut diag)?;
+    diag.note(
+        "ADT Y-up world rotated to z-up: R_zup_yup = +90 deg about x, (x, y, z) -> (x, -z, y), q(w,x,y,z) = (0.7071068, 0.7071068, 0, 0)",
+    );
+    let start_ns = traj.samples[0].t_ns;
+
+    let mut plan: Plan<SceneItem> = Plan::new();
+    for (t, boxes) in read_adt_boxes(src, start_ns, &mut diag)? {
+        plan.push(t, prio::SCENE, SceneItem::Boxes(boxes));
+    }
+    let boxes_2d = src.join("2d_bounding_box.csv");
+    if boxes_2d.is_file() {
+        for (t, ids) in read_adt_visibility(&boxes_2d, &mut diag)? {
+            plan.push(t, prio::SCENE, SceneItem::Visible(ids));
+        }
+    }
+    if let Some(mesh) = &options.gt_mesh {
+        let mut msg = crate::read_gt_mesh(mesh, &mut diag)?;
+        // ADT's meshes are in its Y-up world, as its poses: (x, y, z) -> (x, -z, y).
+        for v in msg.vertices.chunks_exact_mut(3) {
+            let (y, z) = (v[1], v[2]);
+            v[1] = -z;
+            v[2] = y;
+        }
+        for n in msg.normals.chunks_exact_mut(3) {
+            let (y, z) = (n[1], n[2]);
+            n[1] = -z;
+            n[2] = y;
+        }
+        diag.note(format!(
+            "GT mesh {} rotated from ADT's Y-up world to z-up",
+            mesh.display()
+        ));
+        plan.push(start_ns, prio::SCENE, SceneItem::Mesh(Box::new(msg)));
+    }
+    if src.join("segmentations.vrs").is_file() {
+        diag.note("segmentations.vrs not imported: instance segmentation (no egovox topic)");
+    }
+
+    let video = options.vrs.clone().unwrap_or_else(|| src.join("video.vrs"));
+    let depth = options
+        .depth_vrs
+        .clone()
+        .or_else(|| Some(src.join("depth_images.vrs")).filter(|p| p.is_file()));
+    let labels: Vec<&str> = CAMERA_LABELS.iter().map(|(l, _)| *l).collect();
+    let mut vrs = if options.no_images {
+        diag.note("--no-images: video.vrs is not read (no frames, no depth)");
+        None
+    } else if video.is_file() {
+        if depth.is_none() {
+            diag.note("no depth_images.vrs in the sequence: no gt/depth");
+        }
+        Some(VrsExport::spawn(
+            &video,
+            depth.as_deref(),
+            &labels,
+            &options.python,
+            false,
+        )?)
+    } else {
+        return Err(FormatError::MissingFile {
+            path: video,
+            what: "the ADT recording (pass --no-images to import boxes only)".into(),
+        }
+        .into());
+    };
+
+    let mut writer_options = options.writer.clone();
+    if let Some(meta) = read_metadata(src) {
+        for (k, v) in meta {
+            writer_options.metadata.insert(format!("adt_{k}"), v);
+        }
+    }
+    let id = options.recording_id_for(src, ImportKind::Adt);
+    let mut sink = Sink::create(out, writer_options, &id, "adt", src)?;
+    let mut planned = plan.into_sorted();
+    let write_boxes = |sink: &mut Sink, t: i64, item: SceneItem| match item {
+        SceneItem::Boxes(boxes) => {
+            let msg = v1::Boxes {
+                header: sink.header(topics::GT_OBBS, t),
+                boxes,
+                window_start_ns: 0,
+                window_end_ns: 0,
+                frame_id: "world".into(),
+                grid: None,
+            };
+            sink.write(topics::GT_OBBS, t, &msg)
+        }
+        SceneItem::Mesh(mut msg) => {
+            msg.header = sink.header(topics::GT_MESH, t);
+            sink.write(topics::GT_MESH, t, msg.as_ref())
+        }
+        SceneItem::Visible(instance_ids) => {
+            let msg = v1::Visibility {
+                header: sink.header(topics::GT_VISIBLE, t),
+                instance_ids,
+            };
+            sink.write(topics::GT_VISIBLE, t, &msg)
+        }
+    };
+    if let Some(v) = vrs.as_mut() {
+        let vrs_path = v.path().to_path_buf();
+        let device = v.device.clone();
+        for u in &device.unsupported_cameras {
+            diag.note(format!("{u}: camera model not supported, not imported"));
+        }
+        // Depth frames seen per stream, for --depth-every.
+        let mut depth_seen: BTreeMap<&str, u64> = BTreeMap::new();
+        while let Some(frame) = v.next_frame()? {
+            let stream = stream_of_label(&frame.label).unwrap_or("");
+            let base = if frame.source == VrsSource::Depth {
+                prio::DEPTH
+            } else {
+                prio::FRAME
+            };
+            let key = (frame.t_ns, base + stream_rank(stream));
+            while planned.peek().is_some_and(|(t, p, _, _)| (*t, *p) <= key) {
+                let (t, _, _, boxes) = planned.next().expect("peeked");
+                write_boxes(&mut sink, t, boxes)?;
+            }
+            let src_path = if frame.source == VrsSource::Depth {
+                depth.clone().unwrap_or_else(|| vrs_path.clone())
+            } else {
+                vrs_path.clone()
+            };
+            diag.input(&src_path).rows += 1;
+            let at = Location::file(&src_path)
+                .with_column(format!("{} frame {}", frame.label, frame.index));
+            let Some(cal) = factory_of(&device, stream) else {
+                diag.skip_row(
+                    at,
+                    "no calibration",
+                    format!(
+                        "no factory calibration for `{}`; frame skipped",
+                        frame.label
+                    ),
+                )?;
+                continue;
+            };
+            let Some((pose, gravity)) =
+                frame_pose(&traj, frame.t_ns, &at, "frame", options, &mut diag)?
+            else {
+                diag.skipped(&src_path, "outside the trajectory", 1);
+                continue;
+            };
+            if frame.source == VrsSource::Depth {
+                let n = depth_seen.entry(stream).or_insert(0u64);
+                let keep = options.keeps_depth(stream, *n);
+                *n += 1;
+                if !keep {
+                    diag.skipped(&src_path, "left out by --depth-every/--depth-streams", 1);
+                    continue;
+                }
+                write_depth(&mut sink, &src_path, stream, &frame, &cal, &pose, options)?;
+            } else {
+                write_vrs_frame(
+                    &mut sink, &vrs_path, stream, &frame, &cal, &pose, &gravity, options,
+                )?;
+            }
+            diag.input(&src_path).used += 1;
+        }
+    }
+    for (t, _, _, boxes) in planned {
+        write_boxes(&mut sink, t, boxes)?;
+    }
+    let summary = sink.finish()?;
+    Ok(ImportReport::new(diag, "adt", src, out, summary))
+}
+
+fn write_depth(
+    sink: &mut Sink,
+    path: &Path,
+    stream: &str,
+    frame: &VrsFrame,
+    cal: &egovox_geom::CameraCalibration,
+    pose: &Se3,
+    options: &ImportOptions,
+) -> Result<(), ImportError> {
+    if frame.pixel != PixelType::U16 || frame.channels != 1 {
+        return Err(FormatError::Image {
+            path: path.to_path_buf(),
+            detail: format!(
+                "depth stream {} frame {}: expected 1-channel u16, got {} channels of {:?}",
+                frame.stream_id, frame.index, frame.channels, frame.pixel
+            ),
+        }
+        .into());
+    }
+    let cal = rescale_to(cal, frame.width, frame.height).map_err(|detail| FormatError::Image {
+        path: path.to_path_buf(),
+        detail,
+    })?;
+    let data = match options.depth_encoding {
+        v1::DepthEncoding::U16Mm => frame.data.clone(),
+        enc => {
+            let mm: Vec<u16> = frame
+                .data
+                .chunks_exact(2)
+                .map(|b| u16::from_le_bytes([b[0], b[1]]))
+                .collect();
+            egovox_proto::depth::encode_depth_mm(&mm, frame.width, frame.height, enc).map_err(
+                |e| FormatError::Image {
+                    path: path.to_path_buf(),
+                    detail: format!(
+                        "depth stream {} frame {}: {e}",
+                        frame.stream_id, frame.index
+                    ),
+                },
+            )?
+        }
+    };
+    let topic = topics::gt_depth_topic(stream);
+    let msg = v1::DepthFrame {
+        header: sink.header(&topic, frame.t_ns),
+        stream: stream.to_string(),
+        kind: v1::DepthKind::ZDepth as i32,
+        encoding: options.depth_encoding as i32,
+        width: frame.width,
+        height: frame.height,
+        data,
+        calibration: Some((&cal).into()),
+        t_world_device: Some(pose.into()),
+    };
+    sink.write(&topic, frame.t_ns, &msg)
+}
+
+/// What the ADT importer writes besides frames.
+enum SceneItem {
+    Boxes(Vec<v1::OrientedBox>),
+    Visible(Vec<i64>),
+    Mesh(Box<v1::Mesh>),
+}
+
+/// The objects visible per frame time for `gt/visible`: every `object_uid` of
+/// `2d_bounding_box.csv` with a `visibility_ratio[%]` above 0, per `timestamp[ns]` (of any camera
+/// stream; a snippet's visibility is the union over its time window).
+fn read_adt_visibility(
+    path: &Path,
+    diag: &mut Diagnostics,
+) -> Result<Vec<(i64, Vec<i64>)>, FormatError> {
+    let mut r = CsvReader::open(path)?;
+    let c_uid = r.column("object_uid")?;
+    let c_t = r.column("timestamp[ns]")?;
+    let c_vis = r.column("visibility_ratio[%]")?;
+    let mut per_time: BTreeMap<i64, BTreeSet<i64>> = BTreeMap::new();
+    while r.next_row()? {
+        diag.input(path).rows += 1;
+        let uid = r.u64(c_uid)?;
+        let Ok(uid) = i64::try_from(uid) else {
+            diag.skip_row(
+                r.at(c_uid),
+                "object uid out of range",
+                format!("object uid {uid} does not fit in an i64 instance id"),
+            )?;
+            continue;
+        };
+        let t = r.i64(c_t)?;
+        let vis = r.f64(c_vis)?;
+        if !vis.is_finite() {
+            diag.skip_row(r.at(c_vis), "non-finite value", "visibility is not finite")?;
+            continue;
+        }
+        let set = per_time.entry(t).or_default();
+        if vis > 0.0 {
+            set.insert(uid);
+            diag.input(path).used += 1;
+        } else {
+            diag.skipped(path, "2D box with visibility 0", 1);
+        }
+    }
+    Ok(per_time
+        .into_iter()
+        .map(|(t, ids)| (t, ids.into_iter().collect()))
+        .collect())
+}
+
+/// `metadata.json` as strings (scene, serial, ...), when present and readable.
+fn read_metadata(src: &Path) -> Option<BTreeMap<String, String>> {
+    let text = std::fs::read_to_string(src.join("metadata.json")).ok()?;
+    let v: Value = serde_json::from_str(&text).ok()?;
+    Some(
+        v.as_object()?
+            .iter()
+            .filter_map(|(k, v)| match v {
+                Value::String(s) if !s.is_empty() => Some((k.clone(), s.clone())),
+                Value::Number(n) => Some((k.clone(), n.to_string())),
+                Value::Bool(b) => Some((k.clone(), b.to_string())),
+                _ => None,
+            })
+            .collect(),
+    )
+}
+
+/// One ADT instance of `instances.json`.
+struct Instance {
+    category: String,
+}
+
+/// Rows per object: (timestamp, value), -1 = static.
+type Timed<T> = HashMap<u64, Vec<(i64, T)>>;
+
+/// The value of an object at `t`: the row at exactly `t`, else the static row, else the latest
+/// row before `t`.
+fn value_at<T>(rows: &[(i64, T)], t: i64) -> Option<&T> {
+    rows.iter()
+        .find(|(ts, _)| *ts == t)
+        .or_else(|| rows.iter().find(|(ts, _)| *ts == -1))
+        .or_else(|| {
+            rows.iter()
+                .filter(|(ts, _)| *ts >= 0 && *ts <= t)
+                .max_by_key(|(ts, _)| *ts)
+        })
+        .map(|(_, v)| v)
+}
+
+/// Reads ADT's boxes, poses and instances and builds the `gt/obbs` messages (time, boxes).
+pub(crate) fn read_adt_boxes(
+    src: &Path,
+    start_ns: i64,
+    diag: &mut Diagnostics,
+) -> Result<Vec<(i64, Vec<v1::OrientedBox>)>, FormatError> {
+    let box_path = src.join("3d_bounding_box.csv");
+    let pose_path = src.join("scene_objects.csv");
+    let inst_path = src.join("instances.json");
+    if !box_path.is_file() || !pose_path.is_file() {
+        diag.note("no 3d_bounding_box.csv / scene_objects.csv: no gt/obbs");
+        return Ok(Vec::new());
+    }
+    let instances = if inst_path.is_file() {
+        read_instances(&inst_path, diag)?
+    } else {
+        diag.note("no instances.json: every box has class_id -1 and no class name");
+        HashMap::new()
+    };
+
+    // 3D boxes in object coordinates.
+    let mut boxes: Timed<[f64; 6]> = HashMap::new();
+    let mut r = CsvReader::open(&box_path)?;
+    let c_uid = r.column("object_uid")?;
+    let c_t = r.column("timestamp[ns]")?;
+    let c_ext: Vec<usize> = [
+        "p_local_obj_xmin[m]",
+        "p_local_obj_xmax[m]",
+        "p_local_obj_ymin[m]",
+        "p_local_obj_ymax[m]",
+        "p_local_obj_zmin[m]",
+        "p_local_obj_zmax[m]",
+    ]
+    .iter()
+    .map(|c| r.column(c))
+    .collect::<Result<_, _>>()?;
+    let mut box_rows = 0;
+    'rows: while r.next_row()? {
+        box_rows += 1;
+        let uid = r.u64(c_uid)?;
+        let t = r.i64(c_t)?;
+        let mut e = [0f64; 6];
+        for (k, &c) in c_ext.iter().enumerate() {
+            e[k] = r.f64(c)?;
+            if !e[k].is_finite() {
+                diag.skip_row(
+                    r.at(c),
+                    "non-finite value",
+                    format!("`{}` is not finite; box skipped", r.str(c)),
+                )?;
+                continue 'rows;
+            }
+        }
+        if e[1] < e[0] || e[3] < e[2] || e[5] < e[4] {
+            diag.skip_row(
+                r.here(),
+                "max < min",
+                format!("object {uid}: a maximum is below its minimum; box skipped"),
+            )?;
+            continue;
+        }
+        // Finite bounds can still be too far apart for an f64 size or centre.
+        if (0..3).any(|k| {
+            !(e[2 * k + 1] - e[2 * k]).is_finite() || !(e[2 * k + 1] + e[2 * k]).is_finite()
+        }) {
+            diag.skip_row(
+                r.here(),
+                "box too large",
+                format!("object {uid}: its size or centre overflows; box skipped"),
+            )?;
+            continue;
+        }
+        let rows = boxes.entry(uid).or_default();
+        if rows.iter().any(|(ts, _)| *ts == t) {
+            diag.skip_row(
+                r.at(c_t),
+                "duplicate timestamp",
+                format!("object {uid} has two boxes at {t}; the later is skipped"),
+            )?;
+            continue;
+        }
+        rows.push((t, e));
+    }
+    diag.input(&box_path).rows += box_rows;
+
+    // Object poses in ADT's Y-up world (quaternion w first).
+    let mut poses: Timed<Se3> = HashMap::new();
+    let mut r = CsvReader::open(&pose_path)?;
+    let c_uid = r.column("object_uid")?;
+    let c_t = r.column("timestamp[ns]")?;
+    let c_p: Vec<usize> = [
+        "t_wo_x[m]",
+        "t_wo_y[m]",
+        "t_wo_z[m]",
+        "q_wo_w",
+        "q_wo_x",
+        "q_wo_y",
+        "q_wo_z",
+    ]
+    .iter()
+    .map(|c| r.column(c))
+    .collect::<Result<_, _>>()?;
+    let mut pose_rows = 0;
+    'rows: while r.next_row()? {
+        pose_rows += 1;
+        let uid = r.u64(c_uid)?;
+        let t = r.i64(c_t)?;
+        let mut v = [0f64; 7];
+        for (k, &c) in c_p.iter().enumerate() {
+            v[k] = r.f64(c)?;
+            if !v[k].is_finite() {
+                diag.skip_row(
+                    r.at(c),
+                    "non-finite value",
+                    format!("`{}` is not finite; pose skipped", r.str(c)),
+                )?;
+                continue 'rows;
+            }
+        }
+        let pose = match se3_from_wxyz_t(v[3], v[4], v[5], v[6], [v[0], v[1], v[2]]) {
+            Ok(p) => p,
+            Err(e) => {
+                diag.skip_row(
+                    r.at(c_p[3]),
+                    "invalid quaternion",
+                    format!("object {uid}: {e}; pose skipped"),
+                )?;
+                continue;
+            }
+        };
+        let rows = poses.entry(uid).or_default();
+        if rows.iter().any(|(ts, _)| *ts == t) {
+            diag.skip_row(
+                r.at(c_t),
+                "duplicate timestamp",
+                format!("object {uid} has two poses at {t}; the later is skipped"),
+            )?;
+            continue;
+        }
+        rows.push((t, pose));
+    }
+    diag.input(&pose_path).rows += pose_rows;
+
+    // Which objects get boxes.
+    let mut uids: Vec<u64> = poses
+        .keys()
+        .copied()
+        .filter(|u| boxes.contains_key(u))
+        .collect();
+    uids.sort_unstable();
+    let no_box = poses.keys().filter(|u| !boxes.contains_key(u)).count() as u64;
+    let no_pose: u64 = boxes
+        .iter()
+        .filter(|(u, _)| !poses.contains_key(u))
+        .map(|(_, rows)| rows.len() as u64)
+        .sum();
+    let pose_rows_no_box: u64 = poses
+        .iter()
+        .filter(|(u, _)| !boxes.contains_key(u))
+        .map(|(_, rows)| rows.len() as u64)
+        .sum();
+    diag.skipped(&box_path, "object without a pose", no_pose);
+    diag.skipped(&pose_path, "object without a 3D box", pose_rows_no_box);
+    if no_box > 0 {
+        diag.note(format!(
+            "{no_box} objects of scene_objects.csv have no 3D box and are not in gt/obbs"
+        ));
+    }
+    let used_boxes: u64 = uids.iter().map(|u| boxes[u].len() as u64).sum();
+    let used_poses: u64 = uids.iter().map(|u| poses[u].len() as u64).sum();
+    diag.input(&box_path).used += used_boxes;
+    diag.input(&pose_path).used += used_poses;
+
+    let mut times: BTreeSet<i64> = BTreeSet::new();
+    for u in &uids {
+        let pose_times = poses[u].iter().map(|(t, _)| *t);
+        let box_times = boxes[u].iter().map(|(t, _)| *t);
+        times.extend(pose_times.chain(box_times).filter(|t| *t >= 0));
+    }
+    if times.is_empty() {
+        times.insert(start_ns);
+    }
+    let r_zup = rotation_pose(r_zup_yup());
+    let mut unknown_instances = BTreeSet::new();
+    let mut missing_at_time = 0u64;
+    let mut out = Vec::new();
+    for &t in &times {
+        let mut list = Vec::with_capacity(uids.len());
+        for &uid in &uids {
+            let (Some(t_wo), Some(e)) = (value_at(&poses[&uid], t), value_at(&boxes[&uid], t))
+            else {
+                missing_at_time += 1;
+                continue;
+            };
+            let centre = Vector3::new(
+                (e[0] + e[1]) / 2.0,
+                (e[2] + e[3]) / 2.0,
+                (e[4] + e[5]) / 2.0,
+            );
+            let size = Vector3::new(e[1] - e[0], e[3] - e[2], e[5] - e[4]);
+            let t_world_object = r_zup * t_wo * Translation3::from(centre);
+            let (class_id, class_name) = match instances.get(&uid) {
+                Some(inst) => match map_category(&inst.category) {
+                    Some((id, name)) => (id, name.to_string()),
+                    None => (-1, inst.category.clone()),
+                },
+                None => {
+                    unknown_instances.insert(uid);
+                    (-1, String::new())
+                }
+            };
+            let instance_id = i64::try_from(uid).map_err(|_| {
+                FormatError::parse(
+                    Location::file(&pose_path).with_column("object_uid"),
+                    format!("object uid {uid} does not fit in an i64 instance id"),
+                )
+            })?;
+            let b = v1::OrientedBox {
+                t_world_object: Some((&t_world_object).into()),
+                size: Some(size.into()),
+                class_id,
+                class_name,
+                instance_id,
+                probability: 1.0,
+                class_probs: Vec::new(),
+            };
+            // A pose far out plus a box centre can still overflow: checked like the nodes do.
+            if let Err(e) = b.to_obb() {
+                diag.skip_row(
+                    Location::file(&box_path).with_column("object_uid"),
+                    "invalid box",
+                    format!("object {uid} at {t}: {e}; box left out"),
+                )?;
+                continue;
+            }
+            list.push(b);
+        }
+        out.push((t, list));
+    }
+    if missing_at_time > 0 {
+        diag.note(format!(
+            "{missing_at_time} (object, gt/obbs time) pairs left out: the object has no pose or box at or before that time"
+        ));
+    }
+    for uid in unknown_instances {
+        diag.warn(
+            Location::file(&inst_path),
+            format!("object {uid} has no entry; its box has class_id -1 and no class name"),
+        )?;
+    }
+    Ok(out)
+}
+
+fn read_instances(
+    path: &Path,
+    diag: &mut Diagnostics,
+) -> Result<HashMap<u64, Instance>, FormatError> {
+    let text = std::fs::read_to_string(path).map_err(|e| FormatError::io(path, e))?;
+    let v: Value = serde_json::from_str(&text).map_err(|e| {
+        FormatError::parse(
+            Location::line(path, e.line() as u64),
+            format!("not JSON: {e}"),
+        )
+    })?;
+    let obj = v.as_object().ok_or_else(|| {
+        FormatError::parse(
+            Location::file(path),
+            "expected an object of instance id -> instance",
+        )
+    })?;
+    let mut out = HashMap::new();
+    for (k, inst) in obj {
+        let uid: u64 = k.parse().map_err(|_| {
+            FormatError::parse(
+                Location::file(path).with_column(k.clone()),
+                "instance key is not an integer id",
+            )
+        })?;
+        out.insert(
+            uid,
+            Instance {
+                category: inst["category"].as_str().unwrap_or("").to_string(),
+            },
+        );
+    }
+    let input = diag.input(path);
+    input.rows += out.len() as u64;
+    input.used += out.len() as u64;
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Found by probing what the import_csv fuzz target checks (every box passes `to_obb`):
+    /// finite bounds 2e308 apart gave an infinite size, and a pose far out plus the box centre
+    /// an infinite position, both written to `gt/obbs`.
+    #[test]
+    fn overflowing_boxes_are_skipped() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(
+            dir.path().join("3d_bounding_box.csv"),
+            "object_uid,timestamp[ns],p_local_obj_xmin[m],p_local_obj_xmax[m],p_local_obj_ymin[m],p_local_obj_ymax[m],p_local_obj_zmin[m],p_local_obj_zmax[m]\n\
+             1,-1,-1e308,1e308,0,1,0,1\n\
+             2,-1,1.7e308,1.7e308,0,1,0,1\n\
+             3,-1,5e307,5e307,0,1,0,1\n\
+             4,-1,0,1,0,1,0,1\n",
+        )
+        .unwrap();
+        std::fs::write(
+            dir.path().join("scene_objects.csv"),
+            "object_uid,timestamp[ns],t_wo_x[m],t_wo_y[m],t_wo_z[m],q_wo_w,q_wo_x,q_wo_y,q_wo_z\n\
+             1,-1,0,0,0,1,0,0,0\n2,-1,0,0,0,1,0,0,0\n3,-1,1.7976931348623157e308,0,0,1,0,0,0\n4,-1,0,0,0,1,0,0,0\n",
+        )
+        .unwrap();
+        let mut diag = Diagnostics::new(false);
+        let groups = read_adt_boxes(dir.path(), 0, &mut diag).unwrap();
+        assert_eq!(groups.len(), 1);
+        let ids: Vec<i64> = groups[0].1.iter().map(|b| b.instance_id).collect();
+        assert_eq!(ids, [4]);
+        let w: Vec<String> = diag.warnings().iter().map(|w| w.to_string()).collect();
+        assert!(
+            w[0].contains(":2:") && w[0].contains("object 1: its size or centre overflows"),
+            "{w:?}"
+        );
+        assert!(w[1].contains(":3:") && w[1].contains("object 2"), "{w:?}");
+        assert!(
+            w[2].contains("object 3 at 0") && w[2].contains("box left out"),
+            "{w:?}"
+        );
+    }
+
+    #[test]
+    fn value_lookup_prefers_exact_then_static_then_latest() {
+        let rows = vec![(-1, 'a'), (10, 'b'), (20, 'c')];
+        assert_eq!(value_at(&rows, 20), Some(&'c'));
+        assert_eq!(value_at(&rows, 15), Some(&'a'));
+        let dynamic = vec![(10, 'b'), (20, 'c')];
+        assert_eq!(value_at(&dynamic, 15), Some(&'b'));
+        assert_eq!(value_at(&dynamic, 5), None);
+    }
+}
