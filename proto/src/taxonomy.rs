@@ -1,8 +1,11 @@
 //! The ASE object taxonomy (29 classes with their `sem_id`, REFERENCE.md section 3), shared by the
 //! simulator, the importers and everything that names classes on the wire.
 
+/// Number of classes: `sem_id` is in `0..NUM_CLASSES`.
+pub const NUM_CLASSES: usize = 29;
+
 /// ASE class names, indexed by `sem_id`.
-pub const ASE_CLASSES: [&str; 29] = [
+pub const ASE_CLASSES: [&str; NUM_CLASSES] = [
     "table",
     "sofa",
     "shelf",

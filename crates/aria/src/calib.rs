@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use egovox_geom::{CameraCalibration, CameraModelKind, Se3, se3_from_wxyz_t};
+use egovox_geom::{CameraCalibration, CameraModelKind, Se3, Stream, se3_from_wxyz_t};
 use serde_json::Value;
 
 use crate::csv::open_text;
@@ -12,30 +12,24 @@ use crate::diagnostics::Diagnostics;
 use crate::error::{FormatError, Location};
 use std::io::BufRead;
 
-/// Aria camera labels egovox imports and their stream names on the bus, in Aria order.
-pub const CAMERA_LABELS: [(&str, &str); 3] = [
-    ("camera-rgb", "rgb"),
-    ("camera-slam-left", "slam-left"),
-    ("camera-slam-right", "slam-right"),
-];
-
 /// Aria cameras that exist but that egovox does not import (eye tracking).
 pub const IGNORED_LABELS: [&str; 3] = ["camera-et", "camera-et-left", "camera-et-right"];
 
 /// The stream name (`rgb`, `slam-left`, `slam-right`) of an Aria label or of a stream name.
 pub fn stream_of_label(label: &str) -> Option<&'static str> {
-    CAMERA_LABELS
-        .iter()
-        .find(|(l, s)| *l == label || *s == label)
-        .map(|(_, s)| *s)
+    Stream::from_label(label)
+        .or_else(|| Stream::from_name(label))
+        .map(Stream::name)
 }
 
 /// The Aria label of a stream name.
 pub fn label_of_stream(stream: &str) -> Option<&'static str> {
-    CAMERA_LABELS
-        .iter()
-        .find(|(_, s)| *s == stream)
-        .map(|(l, _)| *l)
+    Stream::from_name(stream).map(Stream::label)
+}
+
+/// The Aria labels egovox imports, in Aria order (for messages that list them).
+pub fn camera_labels() -> [&'static str; 3] {
+    Stream::ALL.map(Stream::label)
 }
 
 /// Whether a label is an Aria camera that is skipped on purpose.

@@ -12,6 +12,7 @@ mod config;
 pub mod harness;
 mod inbox;
 mod stats;
+mod watch;
 
 use std::marker::PhantomData;
 use std::sync::atomic::{AtomicI32, AtomicU64, Ordering};
@@ -28,6 +29,7 @@ pub use config::{BusConfig, SessionMode};
 pub use inbox::{Inbox, Input, RawSample, Received};
 pub use stats::{Event, LatencyHistogram, NodeStats, TopicCounters};
 pub use tokio_util::sync::CancellationToken as ShutdownToken;
+pub use watch::Watch;
 
 /// Errors of the bus layer.
 #[derive(Debug, thiserror::Error)]

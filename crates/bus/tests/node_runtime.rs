@@ -219,3 +219,46 @@ async fn queryable_answers_and_rejects_malformed_requests() {
     assert!(replies[0].paused);
     assert_eq!(replies[0].rate, 3.0);
 }
+
+/// A watch (callback subscription) hands over every message that decodes, and counts the ones
+/// that do not as decode errors of its owner; nothing malformed reaches the callback.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn watch_counts_malformed_payloads_and_passes_the_rest() {
+    let h = Harness::new().await.unwrap();
+    let stats = std::sync::Arc::new(egovox_bus::NodeStats::new("watcher"));
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
+    let _watch = h
+        .bus()
+        .watch("in/*", stats.clone(), move |topic, m: v1::Boxes| {
+            let _ = tx.send((topic.to_string(), m.boxes.len()));
+        })
+        .await
+        .unwrap();
+    let input = h.publisher::<v1::Boxes>("in/boxes").await.unwrap();
+    input.put(&boxes(2, 100), 100).await.unwrap();
+    h.put_raw("in/boxes", vec![0xff, 0xff, 0xff, 0x01, 0x02], 150)
+        .await
+        .unwrap();
+    input.put(&boxes(3, 200), 200).await.unwrap();
+    let mut got = Vec::new();
+    while got.len() < 2 {
+        got.push(tokio::time::timeout(T, rx.recv()).await.unwrap().unwrap());
+    }
+    assert_eq!(
+        got,
+        vec![("in/boxes".to_string(), 2), ("in/boxes".to_string(), 3)]
+    );
+    let deadline = tokio::time::Instant::now() + T;
+    let c = loop {
+        let c = stats.topics().get("in/boxes").cloned().unwrap_or_default();
+        if c.received >= 3 || tokio::time::Instant::now() > deadline {
+            break c;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    };
+    assert_eq!((c.received, c.decode_errors), (3, 1), "{c:?}");
+    assert!(
+        rx.try_recv().is_err(),
+        "a malformed payload reached the callback"
+    );
+}

@@ -8,6 +8,7 @@
 
 use std::path::{Path, PathBuf};
 
+use egovox_geom::Stream;
 use serde::{Deserialize, Serialize};
 
 /// Errors of config loading.
@@ -46,7 +47,7 @@ pub struct EvlConfig {
     pub aggregation: Aggregation,
     /// Image streams the model lifts (released code: RGB only; the paper: RGB + both SLAM).
     #[serde(default = "default_streams")]
-    pub streams: Vec<InputStream>,
+    pub streams: Vec<Stream>,
 }
 
 /// Reduction over the frames of all streams of the per-voxel samples (masked by validity).
@@ -60,19 +61,8 @@ pub enum Aggregation {
     MeanStd,
 }
 
-/// An image stream a model consumes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub enum InputStream {
-    #[serde(rename = "rgb")]
-    Rgb,
-    #[serde(rename = "slam-left")]
-    SlamLeft,
-    #[serde(rename = "slam-right")]
-    SlamRight,
-}
-
-fn default_streams() -> Vec<InputStream> {
-    vec![InputStream::Rgb]
+fn default_streams() -> Vec<Stream> {
+    vec![Stream::Rgb]
 }
 
 /// The 2D image encoder.
@@ -254,7 +244,7 @@ impl EvlConfig {
                 return Err(self.invalid("the DPT upsampler needs exactly 4 out_blocks"));
             }
         }
-        if self.streams.first() != Some(&InputStream::Rgb) {
+        if self.streams.first() != Some(&Stream::Rgb) {
             return Err(self.invalid("streams must start with `rgb` (the voxel grid's anchor)"));
         }
         if self.neck.widths.first() != Some(&self.neck.out_dim) {

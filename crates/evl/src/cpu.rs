@@ -20,15 +20,15 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use crate::config::{Aggregation, EncoderConfig, EvlConfig, InputStream, UpsamplerConfig};
+use crate::config::{Aggregation, EncoderConfig, EvlConfig, UpsamplerConfig};
 use crate::data::{Snippet, Stream, VoxelGrid};
 use crate::lifter::{CameraTw, Lifter, Pose, voxel_centres};
 use crate::net3d::{DecodeConfig, HeadActivation, HeadsOutput, ObbDetections, simple_nms3d};
-use crate::ops::{
+use crate::weights::fnv1a64;
+use egovox_ops::{
     Conv3dConfig, accumulate_frame_samples, bilinear_sample_2d, channel_affine, conv3d,
     upsample_trilinear3d_x2,
 };
-use crate::weights::fnv1a64;
 
 /// `sqrt(var + eps)`: keeps the std's gradient finite where all samples agree.
 const STD_EPS: f64 = 1e-4;
@@ -578,14 +578,6 @@ fn frame_samples(cam: &CameraTw, t_cam_world: &Pose, centres: &[Vector3<f64>]) -
     s
 }
 
-fn data_stream(s: InputStream) -> Stream {
-    match s {
-        InputStream::Rgb => Stream::Rgb,
-        InputStream::SlamLeft => Stream::SlamLeft,
-        InputStream::SlamRight => Stream::SlamRight,
-    }
-}
-
 /// Checks that `volume` is the `(1, channels, D, H, W)` input of a model's 3D half.
 pub(crate) fn check_volume(
     volume: &Tensor,
@@ -654,7 +646,7 @@ impl CpuEvl {
         }
         let varmap = VarMap::new();
         let p = Params { map: &varmap, seed };
-        let grey = cfg.streams.iter().any(|s| *s != InputStream::Rgb);
+        let grey = cfg.streams.iter().any(|s| *s != Stream::Rgb);
         let encoder = SmallCnn::new(&p, enc, grey)?;
         let net = UNet3d::new(&p, cfg.neck_input_dim(), widths)?;
         let (c, hid) = (widths[0], cfg.heads.hidden_dim);
@@ -721,7 +713,7 @@ impl CpuEvl {
 
     /// The image streams the model lifts, in config order.
     pub fn streams(&self) -> Vec<Stream> {
-        self.cfg.streams.iter().map(|s| data_stream(*s)).collect()
+        self.cfg.streams.clone()
     }
 
     /// Saves all parameters as safetensors.

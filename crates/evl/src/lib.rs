@@ -6,8 +6,8 @@
 //! (`lifter`), dense head outputs and decoded 3D boxes (`net3d`), and training targets (`data`).
 //! `weights` loads rule-generated, safetensors or torch weights strictly; `released` assembles
 //! the released `lite` / `release` model from the modules; `model` is the one type the nodes
-//! hold (`cpu` or released, chosen by the config file); `ops` holds the CPU custom ops candle
-//! lacks, with backward passes. This crate never touches the bus or the clock.
+//! hold (`cpu` or released, chosen by the config file). The 3D operators candle lacks come from
+//! `egovox-ops`. This crate never touches the bus or the clock.
 
 pub mod config;
 pub mod cpu;
@@ -20,7 +20,6 @@ pub mod lifter;
 pub mod live;
 pub mod model;
 pub mod net3d;
-pub mod ops;
 pub mod released;
 pub mod train;
 pub mod vit;

@@ -66,7 +66,7 @@ fn parts(cfg: &EvlConfig) -> Result<(&crate::config::Dinov2Config, usize, usize)
     else {
         return Err(invalid("the upsampler must be `dpt`"));
     };
-    if cfg.streams != [crate::config::InputStream::Rgb] {
+    if cfg.streams != [egovox_geom::Stream::Rgb] {
         return Err(invalid("the released model lifts the RGB stream only"));
     }
     if cfg.aggregation != crate::config::Aggregation::Mean {

@@ -9,7 +9,7 @@ use std::sync::OnceLock;
 use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
-use egovox_evl::config::{Aggregation, EncoderConfig, EvlConfig, InputStream};
+use egovox_evl::config::{Aggregation, EncoderConfig, EvlConfig};
 use egovox_evl::cpu::{CpuEvl, CpuEvlError};
 use egovox_evl::data::{SceneData, SnippetOptions, Stream};
 use egovox_evl::train::{
@@ -59,7 +59,7 @@ fn tiny() -> EvlConfig {
     cfg.neck.out_dim = 8;
     cfg.heads.hidden_dim = 8;
     cfg.aggregation = Aggregation::MeanStd;
-    cfg.streams = vec![InputStream::Rgb, InputStream::SlamLeft];
+    cfg.streams = vec![Stream::Rgb, Stream::SlamLeft];
     cfg.validate().expect("tiny config");
     cfg
 }
@@ -113,13 +113,13 @@ fn configs_keep_their_meaning_with_the_new_fields() {
     // released configs: mean over RGB only, so the neck input is unchanged
     let lite = EvlConfig::builtin("lite").unwrap();
     assert_eq!(lite.aggregation, Aggregation::Mean);
-    assert_eq!(lite.streams, vec![InputStream::Rgb]);
+    assert_eq!(lite.streams, vec![Stream::Rgb]);
     assert_eq!(lite.neck_input_dim(), 34);
     let cpu = EvlConfig::builtin("cpu").unwrap();
     assert_eq!(cpu.aggregation, Aggregation::MeanStd);
     assert_eq!(cpu.neck_input_dim(), 2 * 16 + 2);
     let mut bad = cpu.clone();
-    bad.streams = vec![InputStream::SlamLeft, InputStream::Rgb];
+    bad.streams = vec![Stream::SlamLeft, Stream::Rgb];
     let err = bad.validate().expect_err("the grid is anchored at RGB");
     assert!(err.to_string().contains("must start with `rgb`"), "{err}");
     // the DINOv2 configs are not cpu models
@@ -211,7 +211,7 @@ fn save_load_round_trip_and_strict_keys() {
 
     // a model without SLAM streams has no grey stem: loading its file must name that key
     let mut rgb_only = cfg.clone();
-    rgb_only.streams = vec![InputStream::Rgb];
+    rgb_only.streams = vec![Stream::Rgb];
     let c = CpuEvl::new(&rgb_only, 1).unwrap();
     let c_path = dir.join("c.safetensors");
     c.save(&c_path).unwrap();
@@ -471,11 +471,7 @@ fn ablated_training_uses_the_ablated_forward_and_keeps_it_on_resume() {
 fn measure_default_cpu_model() {
     let rgb = EvlConfig::builtin("cpu").unwrap();
     let mut all = rgb.clone();
-    all.streams = vec![
-        InputStream::Rgb,
-        InputStream::SlamLeft,
-        InputStream::SlamRight,
-    ];
+    all.streams = vec![Stream::Rgb, Stream::SlamLeft, Stream::SlamRight];
     for cfg in [rgb, all] {
         measure(&cfg);
     }

@@ -15,6 +15,7 @@ pub mod error;
 pub mod gravity;
 pub mod obb;
 pub mod se3;
+pub mod stream;
 pub mod voxel;
 
 pub use camera::{CameraCalibration, CameraModelKind};
@@ -25,4 +26,5 @@ pub use gravity::{
 };
 pub use obb::{Obb, intersection_volume, iou_3d, try_iou_3d};
 pub use se3::{Se3, se3_exp, se3_from_matrix3x4, se3_from_wxyz_t, se3_log, se3_to_wxyz_t};
+pub use stream::Stream;
 pub use voxel::VoxelGridSpec;

@@ -33,7 +33,7 @@ use crate::report::ImportReport;
 use crate::sink::{Plan, Sink, prio, stream_rank};
 use crate::{ImportKind, ImportOptions, frame_pose, source_dir};
 use egovox_aria::Diagnostics;
-use egovox_aria::calib::{CAMERA_LABELS, rescale_to, stream_of_label};
+use egovox_aria::calib::{self, rescale_to, stream_of_label};
 use egovox_aria::csv::CsvReader;
 use egovox_aria::taxonomy::map_category;
 use egovox_aria::trajectory::{r_zup_yup, r_zup_yup_matrix, read_mps_trajectory, rotation_pose};
@@ -103,7 +103,7 @@ pub fn import_adt(
         .depth_vrs
         .clone()
         .or_else(|| Some(src.join("depth_images.vrs")).filter(|p| p.is_file()));
-    let labels: Vec<&str> = CAMERA_LABELS.iter().map(|(l, _)| *l).collect();
+    let labels: Vec<&str> = calib::camera_labels().to_vec();
     let mut vrs = if options.no_images {
         diag.note("--no-images: video.vrs is not read (no frames, no depth)");
         None

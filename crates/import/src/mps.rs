@@ -24,7 +24,7 @@ use crate::sink::{Plan, Sink, prio, stream_rank};
 use crate::{ImportKind, ImportOptions, camera_frame, encode_frame, frame_pose, source_dir};
 use egovox_aria::Diagnostics;
 use egovox_aria::calib::{
-    CAMERA_LABELS, CameraGeometry, OnlineCalibration, default_geometry, label_of_stream,
+    self, CameraGeometry, OnlineCalibration, default_geometry, label_of_stream,
     read_online_calibration, stream_of_label,
 };
 use egovox_aria::points::{self, Observation, PointCloud};
@@ -124,7 +124,7 @@ pub fn import_mps(
     let traj = read_mps_trajectory(&traj_path, &mut diag)?;
     check_gravity(&traj, &mut diag)?;
 
-    let labels: Vec<&str> = CAMERA_LABELS.iter().map(|(l, _)| *l).collect();
+    let labels: Vec<&str> = calib::camera_labels().to_vec();
     let mut vrs = match (&options.vrs, options.no_images) {
         (Some(p), false) => Some(VrsExport::spawn(p, None, &labels, &options.python, false)?),
         (Some(_), true) => {

@@ -19,6 +19,7 @@ pub mod io;
 pub mod plot;
 pub mod report;
 pub mod stats;
+pub mod streaming;
 pub mod surface;
 
 pub use bvh::{ClosestPoint, TriangleBvh, closest_point_on_triangle};
@@ -33,8 +34,8 @@ pub use io::{BoxRecord, PairedGroups, Taxonomy, pair_by_time, read_obb_boxes, re
 pub use report::{ClassSummary, DetectionSummary, surface_json, surface_table};
 pub use surface::{
     DEFAULT_SURFACE_SAMPLES, SurfaceDistance, SurfaceEvalConfig, SurfaceEvaluation, SurfaceMetrics,
-    TriMesh, distances_to_surface, efm3d_distances, evaluate_surface, sample_surface,
-    surface_metrics,
+    TriMesh, distances_to_surface, efm3d_distances, evaluate_surface, points_to_surface,
+    sample_surface, surface_metrics,
 };
 
 /// The ASE class names by `sem_id`, the default taxonomy of the box readers.

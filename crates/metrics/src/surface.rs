@@ -162,6 +162,23 @@ pub fn sample_surface(mesh: &TriMesh, n: usize, seed: u64) -> Vec<Point3<f64>> {
         .collect()
 }
 
+/// How close a point cloud lies to a surface: the mean distance of the points (m) and the
+/// fraction closer than `cfg.threshold_m` (efm3d's 5 cm), the accuracy and precision of
+/// [`SurfaceMetrics`] with the points as the prediction. `None` without points.
+pub fn points_to_surface(
+    points: &[Point3<f64>],
+    bvh: &TriangleBvh,
+    cfg: &SurfaceEvalConfig,
+) -> Option<(f64, f64)> {
+    let d = distances_to_surface(points, bvh);
+    if d.is_empty() {
+        return None;
+    }
+    let acc = d.iter().sum::<f64>() / d.len() as f64;
+    let prec = d.iter().filter(|&&x| x < cfg.threshold_m).count() as f64 / d.len() as f64;
+    Some((acc, prec))
+}
+
 /// Distances (m) of `points` to the surface indexed by `bvh`, in point order.
 pub fn distances_to_surface(points: &[Point3<f64>], bvh: &TriangleBvh) -> Vec<f64> {
     points.par_iter().map(|p| bvh.distance(p)).collect()

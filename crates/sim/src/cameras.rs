@@ -8,55 +8,23 @@
 use egovox_geom::{CameraCalibration, aria};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector2};
 
-/// Which stream a camera is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
-pub enum Stream {
-    /// `camera-rgb`, 240x240 colour.
-    Rgb,
-    /// `camera-slam-left`, 320x240 grey (the device frame).
-    SlamLeft,
-    /// `camera-slam-right`, 320x240 grey.
-    SlamRight,
+pub use egovox_geom::Stream;
+
+/// Synthetic serial number of a stream's camera (written as `camera_serial` in the observations).
+pub fn serial(stream: Stream) -> &'static str {
+    match stream {
+        Stream::Rgb => "sim-camera-rgb",
+        Stream::SlamLeft => "sim-camera-slam-left",
+        Stream::SlamRight => "sim-camera-slam-right",
+    }
 }
 
-impl Stream {
-    /// All streams in output order.
-    pub const ALL: [Stream; 3] = [Stream::Rgb, Stream::SlamLeft, Stream::SlamRight];
-
-    /// Aria label.
-    pub fn label(self) -> &'static str {
-        match self {
-            Stream::Rgb => "camera-rgb",
-            Stream::SlamLeft => "camera-slam-left",
-            Stream::SlamRight => "camera-slam-right",
-        }
-    }
-
-    /// Synthetic serial number (written as `camera_serial` in the observations).
-    pub fn serial(self) -> &'static str {
-        match self {
-            Stream::Rgb => "sim-camera-rgb",
-            Stream::SlamLeft => "sim-camera-slam-left",
-            Stream::SlamRight => "sim-camera-slam-right",
-        }
-    }
-
-    /// Linear binning from the native sensor to the simulated image (RGB 1408 -> 240, SLAM
-    /// 640 -> 320): averaging `b x b` native pixels divides their independent noise by `b`.
-    pub fn native_binning(self) -> f32 {
-        match self {
-            Stream::Rgb => 1408.0 / 240.0,
-            Stream::SlamLeft | Stream::SlamRight => 2.0,
-        }
-    }
-
-    /// Index 0..3 in [`Stream::ALL`].
-    pub fn index(self) -> usize {
-        match self {
-            Stream::Rgb => 0,
-            Stream::SlamLeft => 1,
-            Stream::SlamRight => 2,
-        }
+/// Linear binning from the native sensor to the simulated image (RGB 1408 -> 240, SLAM
+/// 640 -> 320): averaging `b x b` native pixels divides their independent noise by `b`.
+pub fn native_binning(stream: Stream) -> f32 {
+    match stream {
+        Stream::Rgb => 1408.0 / 240.0,
+        Stream::SlamLeft | Stream::SlamRight => 2.0,
     }
 }
 
@@ -68,7 +36,7 @@ pub fn calibration(stream: Stream) -> CameraCalibration {
         Stream::SlamRight => (aria::adt_slam_right_640(), 0.5),
     };
     let mut cal = native.rescale(scale);
-    cal.serial = stream.serial().to_owned();
+    cal.serial = serial(stream).to_owned();
     cal
 }
 

@@ -460,7 +460,7 @@ pub fn write_observations(
             s,
             "{uid},{},{},{u:.3},{v:.3}",
             frame_ns(frame) / 1000,
-            Stream::ALL[cam].serial()
+            crate::cameras::serial(Stream::ALL[cam])
         );
     }
     let mut w = gz_writer(what, path)?;

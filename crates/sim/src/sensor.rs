@@ -70,7 +70,7 @@ pub fn expose(
     let mut bytes = vec![0u8; n * channels];
     let mut clean_grey = vec![0f32; n];
     let base = hash_words(&[seed, frame as u64, stream.index() as u64, 0x5e75]);
-    let inv_binning = 1.0 / stream.native_binning();
+    let inv_binning = 1.0 / crate::cameras::native_binning(stream);
     for k in 0..n {
         if table.rays[k].is_none() {
             continue;

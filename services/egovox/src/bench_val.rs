@@ -13,7 +13,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
-use egovox_metrics::{TriangleBvh, distances_to_surface, read_ply_mesh};
+use egovox_metrics::{SurfaceEvalConfig, TriangleBvh, points_to_surface, read_ply_mesh};
 use nalgebra::Point3;
 
 use crate::cli::{BusArgs, ModelArgs, PipelineArgs, SurfaceArg};
@@ -121,13 +121,8 @@ fn points_surface(scene: &Path) -> anyhow::Result<(f64, f64)> {
         .iter()
         .map(|p| Point3::new(p[0] as f64, p[1] as f64, p[2] as f64))
         .collect();
-    let d = distances_to_surface(&pts, &bvh);
-    if d.is_empty() {
-        bail!("{}: no semi-dense points", scene.display());
-    }
-    let acc = d.iter().sum::<f64>() / d.len() as f64;
-    let prec = d.iter().filter(|&&x| x < 0.05).count() as f64 / d.len() as f64;
-    Ok((acc, prec))
+    points_to_surface(&pts, &bvh, &SurfaceEvalConfig::default())
+        .with_context(|| format!("{}: no semi-dense points", scene.display()))
 }
 
 /// Mean of the finite values of `key` in `reports[..][path]`.

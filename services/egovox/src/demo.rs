@@ -285,7 +285,7 @@ pub async fn run_graph(
         sinks.push("evaluator".to_string());
         tokio::spawn(egovox_evaluator::run(ctx, cfg))
     };
-    let live = LiveCounts::subscribe(&bus).await?;
+    let live = LiveCounts::subscribe(&bus, Arc::new(egovox_bus::NodeStats::new("demo"))).await?;
 
     // Every node must be up before the first tick: a tick relayed to a node that is still
     // loading its model would be lost, and the chain behind it would never report progress.
@@ -467,6 +467,15 @@ pub async fn run_graph(
         let shown: Vec<String> = per_snippet.iter().map(|n| n.to_string()).collect();
         say!(quiet, "  detections per snippet: {}", shown.join(" "));
     }
+    let malformed = live.decode_errors();
+    if malformed > 0 {
+        say!(
+            quiet,
+            "  {malformed} messages on {} / {} did not decode as boxes (not counted above)",
+            topics::PRED_OBBS,
+            topics::SCENE_OBBS
+        );
+    }
     if let Some(t) = &scene {
         let path = out_dir.join("scene_obbs.csv");
         crate::write_scene_csv(&path, &t.scene)?;
@@ -598,23 +607,19 @@ struct LiveState {
 
 struct LiveCounts {
     state: Arc<Mutex<LiveState>>,
-    _subs: Vec<zenoh::pubsub::Subscriber<()>>,
+    stats: Arc<egovox_bus::NodeStats>,
+    _subs: Vec<egovox_bus::Watch>,
 }
 
 impl LiveCounts {
-    async fn subscribe(bus: &Bus) -> anyhow::Result<Self> {
+    /// Subscribes with counts in `stats` (malformed boxes are counted there as decode errors).
+    async fn subscribe(bus: &Bus, stats: Arc<egovox_bus::NodeStats>) -> anyhow::Result<Self> {
         let state: Arc<Mutex<LiveState>> = Arc::default();
         let mut subs = Vec::new();
         for (topic, tracked) in [(topics::PRED_OBBS, false), (topics::SCENE_OBBS, true)] {
             let st = state.clone();
             let sub = bus
-                .session()
-                .declare_subscriber(bus.key(topic))
-                .callback(move |sample| {
-                    let bytes = sample.payload().to_bytes();
-                    let Ok(m) = egovox_bus::decode::<v1::Boxes>(topic, &bytes) else {
-                        return;
-                    };
+                .watch(topic, stats.clone(), move |_topic, m: v1::Boxes| {
                     let mut s = st.lock().unwrap_or_else(|e| e.into_inner());
                     if tracked {
                         s.tracked = m.boxes.len();
@@ -623,10 +628,19 @@ impl LiveCounts {
                     }
                 })
                 .await
-                .map_err(|e| anyhow::anyhow!("subscribing to {topic}: {e}"))?;
+                .with_context(|| format!("subscribing to {topic}"))?;
             subs.push(sub);
         }
-        Ok(Self { state, _subs: subs })
+        Ok(Self {
+            state,
+            stats,
+            _subs: subs,
+        })
+    }
+
+    /// Messages on the watched topics that did not decode as boxes.
+    fn decode_errors(&self) -> u64 {
+        self.stats.topics().values().map(|c| c.decode_errors).sum()
     }
 
     fn line(&self) -> String {

@@ -21,10 +21,10 @@ use anyhow::Context;
 use egovox_bus::{Input, NodeContext};
 use egovox_geom::VoxelGridSpec;
 use egovox_metrics::plot::{Chart, Series, bar_chart, histogram, line_chart};
+use egovox_metrics::streaming::StreamingEvaluation;
 use egovox_metrics::{
-    ASE_CLASSES, Detection, DetectionEvalConfig, DetectionMetrics, DetectionSummary, EvalGroup,
-    GroundTruth, MatchPool, SurfaceEvalConfig, SurfaceEvaluation, TriMesh, evaluate_sequence,
-    evaluate_surface, match_group,
+    ASE_CLASSES, Detection, DetectionEvalConfig, DetectionMetrics, DetectionSummary, GroundTruth,
+    SurfaceEvalConfig, SurfaceEvaluation, TriMesh,
 };
 use egovox_proto::{topics, v1};
 
@@ -58,8 +58,8 @@ impl Default for EvaluatorConfig {
 #[derive(Debug, Clone, Default)]
 pub struct EvaluatorSummary {
     pub snippets: u64,
-    /// Snippets left out of the snippet-level metrics: more than [`MAX_SNIPPETS_WITHOUT_GT`]
-    /// came before any GT.
+    /// Snippets left out of the snippet-level metrics: more than
+    /// [`egovox_metrics::streaming::MAX_SNIPPETS_WITHOUT_GT`] came before any GT.
     pub unevaluated: u64,
     pub rejected: u64,
     /// `report.json` as written (without the caller's runtime section).
@@ -105,18 +105,6 @@ fn boxes_of(msg: &v1::Boxes) -> (Vec<MetricBox>, Vec<String>) {
         }
     }
     (out, bad)
-}
-
-/// The GT boxes whose centre lies inside `grid` (the snippet's view).
-pub fn gt_in_grid(gt: &[GroundTruth], grid: &VoxelGridSpec) -> Vec<GroundTruth> {
-    let t_voxel_world = grid.t_world_voxel.inverse();
-    gt.iter()
-        .filter(|g| {
-            let c = t_voxel_world * nalgebra::Point3::from(g.obb.t_world_object.translation.vector);
-            (0..3).all(|k| c[k] >= grid.extent_min[k] && c[k] < grid.extent_max[k])
-        })
-        .copied()
-        .collect()
 }
 
 fn mesh_of(msg: &v1::Mesh, name: &str) -> Result<TriMesh, String> {
@@ -308,148 +296,6 @@ pub fn write_report(
     Ok(files)
 }
 
-/// Snippets held while no GT has come (matched when it does). A recording sends its GT before
-/// its first frame, so a stream that has sent this many snippets without GT has none (a live
-/// device); the oldest are then dropped from the evaluation, and counted.
-pub const MAX_SNIPPETS_WITHOUT_GT: usize = 1024;
-
-/// How far back (before the newest frame) the per-frame visibility is kept.
-const VISIBILITY_HORIZON_NS: i64 = 60_000_000_000;
-
-/// State of a running evaluation.
-#[derive(Default)]
-struct State {
-    /// The GT boxes in force; `None` until the first GT message.
-    gt: Option<Vec<GroundTruth>>,
-    /// The instance id of each box of `gt`, in the same order.
-    gt_ids: Vec<i64>,
-    /// Instances visible per frame time (`gt/visible`); empty for a stream without visibility.
-    visible: std::collections::BTreeMap<i64, Vec<i64>>,
-    /// Snippets that came before any GT: detections, the grid they were predicted in and their
-    /// window (first and last frame time).
-    pending: std::collections::VecDeque<(Vec<Detection>, VoxelGridSpec, (i64, i64))>,
-    /// Every snippet matched so far, each against the GT in force when it came (or, for those
-    /// that came before any GT, against the first GT). Holds each detection's score and matches,
-    /// not the snippets: memory grows by about 20 bytes per evaluated detection.
-    pool: MatchPool,
-    /// Snippets dropped unmatched (more than [`MAX_SNIPPETS_WITHOUT_GT`] came before any GT).
-    dropped_without_gt: u64,
-    scene: Option<Vec<Detection>>,
-    gt_mesh: Option<TriMesh>,
-    scene_mesh: Option<TriMesh>,
-}
-
-impl State {
-    /// The snippet-level GT of a window and grid: the boxes visible in any frame of the window
-    /// (when the stream has `gt/visible`) whose centre is inside the grid.
-    fn snippet_ground_truth(
-        &self,
-        gt: &[GroundTruth],
-        grid: &VoxelGridSpec,
-        (start, end): (i64, i64),
-    ) -> Vec<GroundTruth> {
-        if self.visible.is_empty() {
-            return gt_in_grid(gt, grid);
-        }
-        let seen: std::collections::HashSet<i64> = self
-            .visible
-            .range(start..=end.max(start))
-            .flat_map(|(_, ids)| ids.iter().copied())
-            .collect();
-        let visible: Vec<GroundTruth> = gt
-            .iter()
-            .zip(&self.gt_ids)
-            .filter(|(_, id)| seen.contains(id))
-            .map(|(g, _)| *g)
-            .collect();
-        gt_in_grid(&visible, grid)
-    }
-
-    /// Records the instances visible at `t_ns`. Entries older than a minute before the newest
-    /// one go once no snippet waits for GT (snippet windows span seconds).
-    fn set_visible(&mut self, t_ns: i64, mut ids: Vec<i64>) {
-        ids.sort_unstable();
-        ids.dedup();
-        self.visible.insert(t_ns, ids);
-        if self.pending.is_empty()
-            && let Some((&newest, _)) = self.visible.last_key_value()
-        {
-            let keep = self
-                .visible
-                .split_off(&newest.saturating_sub(VISIBILITY_HORIZON_NS));
-            self.visible = keep;
-        }
-    }
-
-    /// Which snippet-level GT rule applies (for the report).
-    fn snippet_rule(&self) -> &'static str {
-        if self.visible.is_empty() {
-            "in_grid"
-        } else {
-            "visible"
-        }
-    }
-
-    /// A snippet's detections: matched now against the GT in its grid, or held until GT comes.
-    fn add_snippet(
-        &mut self,
-        index: u64,
-        detections: Vec<Detection>,
-        grid: VoxelGridSpec,
-        window: (i64, i64),
-        cfg: &DetectionEvalConfig,
-    ) {
-        let Some(gt) = &self.gt else {
-            if self.pending.len() == MAX_SNIPPETS_WITHOUT_GT {
-                if self.dropped_without_gt == 0 {
-                    tracing::warn!(
-                        "no ground truth after {MAX_SNIPPETS_WITHOUT_GT} snippets: the oldest \
-                         go unevaluated from now on"
-                    );
-                }
-                self.pending.pop_front();
-                self.dropped_without_gt += 1;
-            }
-            self.pending.push_back((detections, grid, window));
-            return;
-        };
-        let group = EvalGroup {
-            ground_truth: self.snippet_ground_truth(gt, &grid, window),
-            detections,
-        };
-        // Boxes were validated on arrival; a group that still fails is a bug to see.
-        match match_group(&group, index as usize, cfg).and_then(|m| self.pool.add(&m)) {
-            Ok(()) => {}
-            Err(e) => tracing::error!(error = %e, "snippet {index} not evaluated"),
-        }
-    }
-
-    /// New GT (boxes and their instance ids): later snippets are matched against it, and those
-    /// held for want of GT now.
-    fn set_gt(&mut self, gt: Vec<GroundTruth>, ids: Vec<i64>, cfg: &DetectionEvalConfig) {
-        self.gt = Some(gt);
-        self.gt_ids = ids;
-        let held = std::mem::take(&mut self.pending);
-        let first = self.pool.groups() as u64 + self.dropped_without_gt;
-        for (i, (d, g, w)) in held.into_iter().enumerate() {
-            self.add_snippet(first + i as u64, d, g, w, cfg);
-        }
-    }
-
-    fn snippet_metrics(&self, cfg: &DetectionEvalConfig) -> Option<DetectionMetrics> {
-        if self.pool.groups() == 0 || self.gt.as_ref().is_none_or(Vec::is_empty) {
-            return None;
-        }
-        self.pool.metrics(cfg).ok()
-    }
-
-    fn sequence_metrics(&self, cfg: &DetectionEvalConfig) -> Option<DetectionMetrics> {
-        let scene = self.scene.as_ref()?;
-        let gt = self.gt.as_ref().filter(|g| !g.is_empty())?;
-        evaluate_sequence(scene, gt, cfg).ok()
-    }
-}
-
 fn detections(boxes: Vec<MetricBox>) -> Vec<Detection> {
     boxes
         .into_iter()
@@ -463,7 +309,6 @@ fn detections(boxes: Vec<MetricBox>) -> Vec<Detection> {
 
 /// Runs the evaluator until shutdown (or the end of the stream with `stop_on_eos`).
 pub async fn run(ctx: NodeContext, cfg: EvaluatorConfig) -> anyhow::Result<EvaluatorSummary> {
-    let det_cfg = DetectionEvalConfig::default();
     let publisher = ctx.publisher::<v1::Metrics>(topics::EVAL_METRICS).await?;
     let ups: Vec<&str> = cfg.upstreams.iter().map(String::as_str).collect();
     let mut inbox = ctx.inbox_following_all::<In>(&ups).await?;
@@ -475,7 +320,7 @@ pub async fn run(ctx: NodeContext, cfg: EvaluatorConfig) -> anyhow::Result<Evalu
     inbox.subscribe(topics::SCENE_MESH, In::SceneMesh).await?;
     ctx.announce().await?;
 
-    let mut st = State::default();
+    let mut st = StreamingEvaluation::new(DetectionEvalConfig::default());
     let mut summary = EvaluatorSummary::default();
     let mut seq = 0u64;
     while let Some(input) = inbox.next().await {
@@ -500,8 +345,8 @@ pub async fn run(ctx: NodeContext, cfg: EvaluatorConfig) -> anyhow::Result<Evalu
                     .map(|(obb, class_id, _, _)| GroundTruth { obb, class_id })
                     .collect();
                 // The same GT again (a looping replay sends it every pass) changes nothing.
-                if st.gt.as_ref() != Some(&gt) {
-                    st.set_gt(gt, ids, &det_cfg);
+                if st.gt() != Some(gt.as_slice()) {
+                    st.set_gt(gt, ids);
                 }
             }
             In::Visible(m) => match m.header.as_ref() {
@@ -511,7 +356,7 @@ pub async fn run(ctx: NodeContext, cfg: EvaluatorConfig) -> anyhow::Result<Evalu
             In::Scene(m) => {
                 let (b, bad) = boxes_of(&m);
                 bad.iter().for_each(|r| reject(r));
-                st.scene = Some(detections(b));
+                st.set_scene(detections(b));
             }
             In::Pred(m) => {
                 let grid = match m.grid.as_ref().map(VoxelGridSpec::try_from) {
@@ -528,10 +373,10 @@ pub async fn run(ctx: NodeContext, cfg: EvaluatorConfig) -> anyhow::Result<Evalu
                 let (b, bad) = boxes_of(&m);
                 bad.iter().for_each(|r| reject(r));
                 let window = (m.window_start_ns, m.window_end_ns);
-                st.add_snippet(summary.snippets, detections(b), grid, window, &det_cfg);
-                summary.snippets += 1;
+                st.add_snippet(detections(b), grid, window);
+                summary.snippets = st.snippets();
                 if summary.snippets.is_multiple_of(cfg.every.max(1)) {
-                    let sm = st.snippet_metrics(&det_cfg);
+                    let sm = st.snippet_metrics();
                     let report = report_json(&sm, &None, &None, serde_json::Value::Null);
                     let mut values = std::collections::HashMap::new();
                     values.insert("snippets".to_string(), summary.snippets as f64);
@@ -560,7 +405,7 @@ pub async fn run(ctx: NodeContext, cfg: EvaluatorConfig) -> anyhow::Result<Evalu
                 }
             }
             In::GtMesh(m) => match mesh_of(&m, "gt/mesh") {
-                Ok(t) => st.gt_mesh = Some(t),
+                Ok(t) => st.set_gt_mesh(t),
                 Err(e) => reject(&e),
             },
             In::SceneMesh(m) => {
@@ -568,25 +413,23 @@ pub async fn run(ctx: NodeContext, cfg: EvaluatorConfig) -> anyhow::Result<Evalu
                     continue;
                 }
                 match mesh_of(&m, "scene/mesh") {
-                    Ok(t) => st.scene_mesh = Some(t),
+                    Ok(t) => st.set_scene_mesh(t),
                     Err(e) => reject(&e),
                 }
             }
         }
     }
 
-    summary.unevaluated = st.dropped_without_gt + st.pending.len() as u64;
-    summary.snippet_metrics = st.snippet_metrics(&det_cfg);
-    summary.sequence_metrics = st.sequence_metrics(&det_cfg);
-    summary.surface = match (&st.scene_mesh, &st.gt_mesh) {
-        (Some(p), Some(g)) => match evaluate_surface(p, g, &cfg.surface) {
-            Ok(s) => Some(s),
-            Err(e) => {
-                tracing::warn!(error = %e, "surface not evaluated");
-                None
-            }
-        },
-        _ => None,
+    summary.unevaluated = st.unevaluated();
+    summary.snippet_metrics = st.snippet_metrics();
+    summary.sequence_metrics = st.sequence_metrics();
+    summary.surface = match st.surface(&cfg.surface) {
+        Some(Ok(s)) => Some(s),
+        Some(Err(e)) => {
+            tracing::warn!(error = %e, "surface not evaluated");
+            None
+        }
+        None => None,
     };
     summary.report = report_json(
         &summary.snippet_metrics,
@@ -623,133 +466,4 @@ pub async fn run(ctx: NodeContext, cfg: EvaluatorConfig) -> anyhow::Result<Evalu
         .await?;
     ctx.close().await;
     Ok(summary)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use egovox_geom::{Obb, Se3};
-    use egovox_metrics::evaluate_detections;
-    use nalgebra::{Translation3, UnitQuaternion, Vector3};
-
-    fn obb(x: f64) -> Obb {
-        Obb {
-            t_world_object: Se3::from_parts(
-                Translation3::new(x, 0.0, 0.5),
-                UnitQuaternion::identity(),
-            ),
-            size: Vector3::new(0.6, 0.5, 1.0),
-        }
-    }
-
-    fn grid() -> VoxelGridSpec {
-        VoxelGridSpec::new(
-            Se3::identity(),
-            [8, 8, 8],
-            Vector3::new(-2.0, -2.0, -2.0),
-            Vector3::new(2.0, 2.0, 2.0),
-        )
-        .unwrap()
-    }
-
-    /// A snippet window.
-    const W: (i64, i64) = (0, 900);
-
-    fn det(x: f64, score: f64) -> Detection {
-        Detection {
-            obb: obb(x),
-            class_id: 1,
-            score,
-        }
-    }
-
-    fn gt(xs: &[f64]) -> Vec<GroundTruth> {
-        xs.iter()
-            .map(|&x| GroundTruth {
-                obb: obb(x),
-                class_id: 1,
-            })
-            .collect()
-    }
-
-    /// The snippets of the tests: the first finds the box at 0, the second misses it and
-    /// detects one at 1 with a higher score.
-    fn snippets() -> Vec<Vec<Detection>> {
-        vec![vec![det(0.0, 0.6)], vec![det(1.0, 0.9), det(0.4, 0.3)]]
-    }
-
-    fn batch(groups: &[(Vec<Detection>, Vec<GroundTruth>)]) -> DetectionMetrics {
-        let groups: Vec<EvalGroup> = groups
-            .iter()
-            .map(|(d, g)| EvalGroup {
-                detections: d.clone(),
-                ground_truth: g.clone(),
-            })
-            .collect();
-        evaluate_detections(&groups, &DetectionEvalConfig::default()).unwrap()
-    }
-
-    #[test]
-    fn snippets_before_gt_wait_for_it_and_later_gt_applies_to_later_snippets() {
-        let cfg = DetectionEvalConfig::default();
-        let mut st = State::default();
-        let s = snippets();
-        st.add_snippet(0, s[0].clone(), grid(), W, &cfg);
-        assert_eq!(st.snippet_metrics(&cfg), None, "no GT yet");
-        assert_eq!(st.pending.len(), 1);
-        st.set_gt(gt(&[0.0]), vec![1], &cfg);
-        assert!(st.pending.is_empty());
-        st.add_snippet(1, s[1].clone(), grid(), W, &cfg);
-        let both_on_first = batch(&[(s[0].clone(), gt(&[0.0])), (s[1].clone(), gt(&[0.0]))]);
-        assert_eq!(st.snippet_metrics(&cfg), Some(both_on_first.clone()));
-
-        // The same GT again changes nothing; another GT is the truth for the snippets after it.
-        let mut again = State::default();
-        again.set_gt(gt(&[0.0]), vec![1], &cfg);
-        again.add_snippet(0, s[0].clone(), grid(), W, &cfg);
-        again.set_gt(gt(&[1.0]), vec![2], &cfg);
-        again.add_snippet(1, s[1].clone(), grid(), W, &cfg);
-        let each_on_its_own = batch(&[(s[0].clone(), gt(&[0.0])), (s[1].clone(), gt(&[1.0]))]);
-        assert_eq!(again.snippet_metrics(&cfg), Some(each_on_its_own.clone()));
-        assert_ne!(each_on_its_own.map, both_on_first.map);
-    }
-
-    #[test]
-    fn a_stream_without_gt_holds_a_bounded_number_of_snippets() {
-        let cfg = DetectionEvalConfig::default();
-        let mut st = State::default();
-        for i in 0..MAX_SNIPPETS_WITHOUT_GT + 5 {
-            st.add_snippet(i as u64, vec![det(0.0, 0.5)], grid(), W, &cfg);
-        }
-        assert_eq!(st.pending.len(), MAX_SNIPPETS_WITHOUT_GT);
-        assert_eq!(st.dropped_without_gt, 5);
-        st.set_gt(gt(&[0.0]), vec![1], &cfg);
-        assert_eq!(st.pool.groups(), MAX_SNIPPETS_WITHOUT_GT);
-        assert_eq!(st.snippet_metrics(&cfg).unwrap().map, Some(1.0));
-    }
-
-    #[test]
-    fn snippet_gt_is_the_boxes_visible_in_the_window() {
-        let cfg = DetectionEvalConfig::default();
-        let mut st = State::default();
-        // Two GT boxes in the grid; instance 7 is seen at 100 ns, instance 8 only at 2000 ns.
-        st.set_gt(gt(&[0.0, 1.0]), vec![7, 8], &cfg);
-        let all = st.snippet_ground_truth(&gt(&[0.0, 1.0]), &grid(), W);
-        assert_eq!(all.len(), 2, "no visibility yet: every box in the grid");
-        assert_eq!(st.snippet_rule(), "in_grid");
-        st.set_visible(100, vec![7]);
-        st.set_visible(2000, vec![8, 8]);
-        assert_eq!(st.snippet_rule(), "visible");
-        let seen = st.snippet_ground_truth(&gt(&[0.0, 1.0]), &grid(), W);
-        assert_eq!(seen, gt(&[0.0]));
-        let later = st.snippet_ground_truth(&gt(&[0.0, 1.0]), &grid(), (1000, 2000));
-        assert_eq!(later, gt(&[1.0]));
-        assert!(
-            st.snippet_ground_truth(&gt(&[0.0, 1.0]), &grid(), (200, 1900))
-                .is_empty()
-        );
-        // Old entries are forgotten past the horizon.
-        st.set_visible(2000 + VISIBILITY_HORIZON_NS + 1, vec![]);
-        assert!(!st.visible.contains_key(&100));
-    }
 }

@@ -138,7 +138,7 @@ async fn live_snippet_map_equals_the_offline_evaluation() {
         .iter()
         .map(|p| {
             let spec = egovox_geom::VoxelGridSpec::try_from(p.grid.as_ref().unwrap()).unwrap();
-            egovox_evaluator::gt_in_grid(&all_gt, &spec).len()
+            egovox_metrics::streaming::gt_in_grid(&all_gt, &spec).len()
         })
         .sum();
     assert!(

@@ -558,31 +558,25 @@ fn percentiles(h: &egovox_bus::LatencyHistogram) -> [f64; 3] {
 struct SinkProgress {
     marks: Arc<Mutex<BTreeMap<String, v1::Progress>>>,
     changed: Arc<tokio::sync::Notify>,
-    _sub: zenoh::pubsub::Subscriber<()>,
+    _sub: egovox_bus::Watch,
 }
 
 impl SinkProgress {
     async fn subscribe(ctx: &NodeContext) -> anyhow::Result<Self> {
         let marks: Arc<Mutex<BTreeMap<String, v1::Progress>>> = Arc::default();
         let changed = Arc::new(tokio::sync::Notify::new());
-        let key = ctx.bus().key(&topics::progress_topic("*"));
         let (m, c) = (marks.clone(), changed.clone());
         let sub = ctx
-            .bus()
-            .session()
-            .declare_subscriber(key.clone())
-            .callback(move |sample| {
-                if let Ok(p) =
-                    egovox_bus::decode::<v1::Progress>("progress/*", &sample.payload().to_bytes())
-                {
+            .watch(
+                &topics::progress_topic("*"),
+                move |_topic, p: v1::Progress| {
                     m.lock()
                         .unwrap_or_else(|e| e.into_inner())
                         .insert(p.node.clone(), p);
                     c.notify_waiters();
-                }
-            })
-            .await
-            .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))?;
+                },
+            )
+            .await?;
         Ok(Self {
             marks,
             changed,

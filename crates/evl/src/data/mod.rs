@@ -27,52 +27,7 @@ pub use targets::{
     canonical_yaw_size,
 };
 
-/// A camera stream of an Aria-like device.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub enum Stream {
-    /// `camera-rgb` (3 channels).
-    Rgb,
-    /// `camera-slam-left` (grey; the device frame).
-    SlamLeft,
-    /// `camera-slam-right` (grey).
-    SlamRight,
-}
-
-impl Stream {
-    /// All streams in Aria order.
-    pub const ALL: [Stream; 3] = [Stream::Rgb, Stream::SlamLeft, Stream::SlamRight];
-
-    /// The stream name egovox uses (`rgb`, `slam-left`, `slam-right`).
-    pub fn name(self) -> &'static str {
-        match self {
-            Stream::Rgb => "rgb",
-            Stream::SlamLeft => "slam-left",
-            Stream::SlamRight => "slam-right",
-        }
-    }
-
-    /// Image channels: 3 for RGB, 1 for the grey SLAM cameras.
-    pub fn channels(self) -> usize {
-        match self {
-            Stream::Rgb => 3,
-            Stream::SlamLeft | Stream::SlamRight => 1,
-        }
-    }
-
-    /// The stream of a name as [`Stream::name`] writes it.
-    pub fn from_name(name: &str) -> Option<Stream> {
-        Stream::ALL.into_iter().find(|s| s.name() == name)
-    }
-
-    /// Default image folder and file pattern (`prefix`, `suffix` around the 7-digit frame).
-    fn default_files(self) -> (&'static str, &'static str, &'static str) {
-        match self {
-            Stream::Rgb => ("rgb", "vignette", ".jpg"),
-            Stream::SlamLeft => ("slam_left", "frame", ".png"),
-            Stream::SlamRight => ("slam_right", "frame", ".png"),
-        }
-    }
-}
+pub use egovox_geom::Stream;
 
 /// Errors of scene loading, snippet sampling and target building. Messages end with the path.
 #[derive(Debug, thiserror::Error)]

@@ -15,8 +15,7 @@ use egovox_geom::{CameraCalibration, Obb, Se3};
 
 use super::{DataError, Stream};
 
-/// Classes of the ASE taxonomy (REFERENCE.md section 3); `sem_id` is in `0..NUM_CLASSES`.
-pub const NUM_CLASSES: usize = 29;
+pub use egovox_proto::taxonomy::NUM_CLASSES;
 
 /// One camera of a scene and where its files are.
 #[derive(Debug, Clone, PartialEq)]
@@ -194,7 +193,7 @@ fn read_cameras(dir: &Path) -> Result<Vec<SceneCamera>, DataError> {
             let Some(stream) = Stream::from_name(e.stream) else {
                 continue;
             };
-            let (folder, prefix, suffix) = stream.default_files();
+            let (folder, prefix, suffix) = default_files(stream);
             let image_dir = dir.join(e.image_folder.as_deref().unwrap_or(folder));
             let depth_dir = match (&e.depth_folder, stream) {
                 (Some(d), _) => Some(dir.join(d)),
@@ -212,7 +211,7 @@ fn read_cameras(dir: &Path) -> Result<Vec<SceneCamera>, DataError> {
         }
     } else {
         // A real ASE folder: RGB only, with the fixed ASE calibration at the stored size.
-        let (folder, prefix, suffix) = Stream::Rgb.default_files();
+        let (folder, prefix, suffix) = default_files(Stream::Rgb);
         let image_dir = dir.join(folder);
         let first = image_dir.join(format!("{prefix}{:07}{suffix}", 0));
         if !first.is_file() {
@@ -498,6 +497,16 @@ fn read_points(
         ids.dedup();
     }
     Ok((cloud, per_frame))
+}
+
+/// Default image folder and file pattern of a stream in an ASE scene folder (`prefix`, `suffix`
+/// around the 7-digit frame).
+fn default_files(stream: Stream) -> (&'static str, &'static str, &'static str) {
+    match stream {
+        Stream::Rgb => ("rgb", "vignette", ".jpg"),
+        Stream::SlamLeft => ("slam_left", "frame", ".png"),
+        Stream::SlamRight => ("slam_right", "frame", ".png"),
+    }
 }
 
 #[cfg(test)]

@@ -12,7 +12,7 @@
 use candle_core::{DType, Device, Tensor};
 
 use super::Net3dError;
-use crate::ops::{Pool3dConfig, max_pool3d};
+use egovox_ops::{Pool3dConfig, max_pool3d};
 
 /// Values per ObbTW row: `bb3_object[6]` (xmin, xmax, ymin, ymax, zmin, zmax), three 2D boxes
 /// `bb2_rgb/slaml/slamr[4]` (-1 = none), `T_world_object[12]` (R row-major, then t),

@@ -13,7 +13,7 @@ use candle_nn::VarBuilder;
 
 use super::Net3dError;
 use super::layers::{BatchNorm3d, Conv3d};
-use crate::ops::{FusedHeads, HeadTensors};
+use egovox_ops::{FusedHeads, HeadTensors};
 
 /// `VolumeCNNHead` with `num_layers = 2` (`conv1`, `bn1`, `conv2`).
 #[derive(Clone, Debug)]
@@ -163,7 +163,7 @@ impl EvlHeads {
     /// heads run layer by layer, still without a graph.
     pub fn forward(&self, feat: &Tensor) -> Result<HeadsOutput, Net3dError> {
         let fused = match &self.fused {
-            Some(f) if !crate::ops::off_cpu(feat) => f,
+            Some(f) if !egovox_ops::off_cpu(feat) => f,
             _ => return self.forward_differentiable(&feat.detach()),
         };
         let logits = fused.forward(&feat.detach())?;

@@ -4,7 +4,7 @@
 use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
-use crate::ops::{Conv3dConfig, channel_affine, conv3d, conv3d_relu};
+use egovox_ops::{Conv3dConfig, channel_affine, conv3d, conv3d_relu};
 
 /// `torch.nn.Conv3d` with a cubic kernel and bias (every conv of the EVL 3D part has one).
 #[derive(Clone, Debug)]

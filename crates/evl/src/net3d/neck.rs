@@ -12,7 +12,7 @@ use candle_nn::VarBuilder;
 
 use super::Net3dError;
 use super::layers::{BatchNorm3d, Conv3d};
-use crate::ops::upsample_trilinear3d_x2;
+use egovox_ops::upsample_trilinear3d_x2;
 
 /// Released neck widths after the input (`neck_hidden_dims` of the configs is ignored there).
 pub const NECK_WIDTHS: [usize; 4] = [64, 96, 128, 160];

@@ -348,7 +348,7 @@ pub fn avg_pool3d(x: &Tensor, cfg: Pool3dConfig) -> Result<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ops::testutil::{check_grad, dot, tensor};
+    use crate::testutil::{check_grad, dot, tensor};
     use candle_core::{Device, Var};
 
     fn pool_ref(x: &Tensor, cfg: Pool3dConfig, max: bool) -> Vec<f64> {

@@ -261,7 +261,7 @@ pub(crate) fn channel_affine(x: &Tensor, alpha: &Tensor, beta: &Tensor) -> Resul
 /// Whether a public op takes the generic path: for every tensor not on the CPU (on the CPU the
 /// kernels of this module run, and take f32 only), and for all tensors when `EGOVOX_OPS=generic`
 /// is set (to check on a CPU what a CUDA build computes, e.g. with the parity tests).
-pub(crate) fn off_cpu(t: &Tensor) -> bool {
+pub fn off_cpu(t: &Tensor) -> bool {
     static FORCED: OnceLock<bool> = OnceLock::new();
     !t.device().is_cpu()
         || *FORCED.get_or_init(|| std::env::var("EGOVOX_OPS").is_ok_and(|v| v == "generic"))
@@ -272,7 +272,7 @@ mod tests {
     //! The generic path against the CPU kernels (themselves tested against references and
     //! finite differences), values and gradients, on the CPU.
     use super::*;
-    use crate::ops::testutil::{max_abs, tensor};
+    use crate::testutil::{max_abs, tensor};
     use candle_core::Var;
 
     fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
@@ -368,9 +368,9 @@ mod tests {
             }
             let kernel = |t: &[Tensor]| {
                 if relu {
-                    crate::ops::conv3d_relu(&t[0], &t[1], t.get(2), cfg)
+                    crate::conv3d_relu(&t[0], &t[1], t.get(2), cfg)
                 } else {
-                    crate::ops::conv3d(&t[0], &t[1], t.get(2), cfg)
+                    crate::conv3d(&t[0], &t[1], t.get(2), cfg)
                 }
             };
             let generic = |t: &[Tensor]| conv3d(&t[0], &t[1], t.get(2), cfg, relu);
@@ -403,14 +403,14 @@ mod tests {
                 &format!("max_pool3d case {n}"),
                 &x,
                 1e-6,
-                &|t| crate::ops::max_pool3d(&t[0], cfg),
+                &|t| crate::max_pool3d(&t[0], cfg),
                 &|t| max_pool3d(&t[0], cfg),
             );
             same(
                 &format!("avg_pool3d case {n}"),
                 &x,
                 1e-5,
-                &|t| crate::ops::avg_pool3d(&t[0], cfg),
+                &|t| crate::avg_pool3d(&t[0], cfg),
                 &|t| avg_pool3d(&t[0], cfg),
             );
         }
@@ -425,7 +425,7 @@ mod tests {
                     &format!("trilinear to {out:?}, align_corners {align_corners}"),
                     &x,
                     1e-5,
-                    &|t| crate::ops::upsample_trilinear3d(&t[0], out, align_corners),
+                    &|t| crate::upsample_trilinear3d(&t[0], out, align_corners),
                     &|t| upsample_trilinear3d(&t[0], out, align_corners),
                 );
             }
@@ -453,7 +453,7 @@ mod tests {
             "bilinear_sample_2d",
             &[feat, coords],
             1e-5,
-            &|t| crate::ops::bilinear_sample_2d(&t[0], &t[1]),
+            &|t| crate::bilinear_sample_2d(&t[0], &t[1]),
             &|t| bilinear_sample_2d(&t[0], &t[1]),
         );
     }
@@ -469,7 +469,7 @@ mod tests {
             "channel_affine",
             &inputs,
             1e-6,
-            &|t| crate::ops::channel_affine(&t[0], &t[1], &t[2]),
+            &|t| crate::channel_affine(&t[0], &t[1], &t[2]),
             &|t| channel_affine(&t[0], &t[1], &t[2]),
         );
     }

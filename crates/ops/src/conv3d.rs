@@ -882,7 +882,7 @@ fn conv3d_impl(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ops::testutil::{check_grad, dot, tensor};
+    use crate::testutil::{check_grad, dot, tensor};
     use candle_core::Var;
 
     /// Direct 7-loop convolution in f64: the independent reference.

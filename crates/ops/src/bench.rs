@@ -1,8 +1,8 @@
 //! conv3d benchmark: prints a table of forward and backward times and GFLOP/s.
 //!
 //! Shapes (batch 1, 3x3x3, padding 1, stride 1): 32->32 and 64->64 channels at 32^3 and 64^3,
-//! the same as `crates/evl/scripts/conv3d_torch_bench.py` for PyTorch. Run in release, e.g.
-//! `cargo bench -p egovox-evl --bench conv3d`. Backward = dX, dW and dBias; the `dX` and `dW`
+//! the same as `crates/ops/scripts/conv3d_torch_bench.py` for PyTorch. Run in release, e.g.
+//! `cargo bench -p egovox-ops --bench conv3d`. Backward = dX, dW and dBias; the `dX` and `dW`
 //! columns time the two gradients alone (on plain slices, without the tensor wrapping), `fwd+bwd`
 //! one forward and one backward run back to back (what a training step pays per convolution). The
 //! PyTorch script prints the same columns: its backward runs repeatedly on one retained graph.

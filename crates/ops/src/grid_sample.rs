@@ -322,7 +322,7 @@ pub fn accumulate_frame_samples(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ops::testutil::{check_grad, dot, pseudo, tensor};
+    use crate::testutil::{check_grad, dot, pseudo, tensor};
     use candle_core::{Device, Var};
 
     /// Reference: bilinear interpolation of the clamped coordinate in f64 with explicit

@@ -244,8 +244,8 @@ impl FusedHeads {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ops::conv3d;
-    use crate::ops::testutil::{max_abs, tensor};
+    use crate::conv3d;
+    use crate::testutil::{max_abs, tensor};
 
     #[test]
     fn matches_unfused_layers() {

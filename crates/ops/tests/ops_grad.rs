@@ -3,7 +3,7 @@
 //! `loss = sum(g * avg_pool(max_pool(upsample(conv3d_relu(x)))))` and the bilinear sampler.
 
 use candle_core::{Device, Tensor, Var};
-use egovox_evl::ops::{
+use egovox_ops::{
     Conv3dConfig, Pool3dConfig, avg_pool3d, bilinear_sample_2d, channel_affine, conv3d_relu,
     max_pool3d, upsample_trilinear3d_x2,
 };

@@ -8,9 +8,12 @@
 //! padding, `align_corners=False`), each differentiable through candle's autograd, and the
 //! inference-only [`FusedHeads`] (`conv -> BN -> ReLU -> 1x1x1 conv` heads evaluated per tile).
 //! Only the CPU device and f32 are supported; other devices or dtypes are rejected with an error,
-//! never converted silently. [`bench`] prints conv3d timings.
+//! never converted silently. The crate knows tensors and operators only: no model, no file format.
 
 mod affine;
+/// conv3d timings for `benches/conv3d.rs` (the `bench` feature; not part of the API).
+#[cfg(feature = "bench")]
+#[doc(hidden)]
 pub mod bench;
 mod conv3d;
 mod conv3d_avx2;
@@ -18,7 +21,7 @@ mod conv3d_direct;
 mod fused;
 mod gemm_util;
 mod generic;
-pub(crate) use generic::off_cpu;
+pub use generic::off_cpu;
 mod grid_sample;
 mod pool3d;
 mod upsample3d;

@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
-"""PyTorch CPU conv3d timings on the shapes of `egovox_evl::ops::bench` (3x3x3, padding 1, stride 1,
+"""PyTorch CPU conv3d timings on the shapes of `egovox_ops::bench` (3x3x3, padding 1, stride 1,
 batch 1, float32), so the two tables can be compared row by row.
 
-Usage: python3 crates/evl/scripts/conv3d_torch_bench.py [--threads N] [--reps R]
+Usage: python3 crates/ops/scripts/conv3d_torch_bench.py [--threads N] [--reps R]
 Forward = conv3d(x, w, b) under no_grad; backward = grad of sum(y * g) w.r.t. x, w and b (one
 autograd call on a graph built once and retained), like the Rust bench; `fwd+bwd` = a forward under
 autograd and its backward, as one training step pays them. GFLOP/s counts 2 * C_out * C_in * 27 *

@@ -191,7 +191,7 @@ pub fn upsample_trilinear3d_x2(x: &Tensor, align_corners: bool) -> Result<Tensor
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ops::testutil::{check_grad, dot, tensor};
+    use crate::testutil::{check_grad, dot, tensor};
     use candle_core::Var;
 
     /// Direct 8-tap trilinear reference in f64 with the same index convention.

@@ -90,7 +90,7 @@ pub fn channel_affine(x: &Tensor, alpha: &Tensor, beta: &Tensor) -> Result<Tenso
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ops::testutil::{check_grad, dot, tensor};
+    use crate::testutil::{check_grad, dot, tensor};
     use candle_core::Var;
 
     #[test]

@@ -619,7 +619,7 @@ unsafe fn weight_grad_band<const CV: usize>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ops::conv3d::{Conv3dConfig, forward_item_gemm};
+    use crate::conv3d::{Conv3dConfig, forward_item_gemm};
 
     fn fill(n: usize, seed: u32) -> Vec<f32> {
         let mut s = seed.wrapping_mul(2_654_435_761).max(1);
@@ -644,7 +644,7 @@ mod tests {
             k.push(("avx512", forward_avx512));
         }
         if cpu_has_avx2_fma() {
-            k.push(("avx2", crate::ops::conv3d_avx2::forward_item));
+            k.push(("avx2", crate::conv3d_avx2::forward_item));
         }
         k
     }
@@ -731,7 +731,7 @@ mod tests {
             let mut direct = start.clone();
             let mut gemm = start.clone();
             backward_weight_item(&g, &x, &dy, &mut direct);
-            crate::ops::conv3d::backward_weight_item_gemm(&g, &x, &dy, &mut gemm);
+            crate::conv3d::backward_weight_item_gemm(&g, &x, &dy, &mut gemm);
             for (i, (d, r)) in direct.iter().zip(&gemm).enumerate() {
                 assert!(
                     (d - r).abs() <= 1e-3 * (1.0 + r.abs()),
