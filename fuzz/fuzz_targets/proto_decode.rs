@@ -7,7 +7,7 @@
 
 #![no_main]
 
-use egovox_evl::data::Stream;
+use egovox_geom::Stream;
 use egovox_evl::live::decode_frame;
 use egovox_geom::{CameraCalibration, VoxelGridSpec};
 use egovox_metrics::TriMesh;

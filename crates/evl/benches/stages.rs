@@ -21,13 +21,15 @@ use candle_nn::VarBuilder;
 use candle_nn::var_builder::SimpleBackend;
 use egovox_evl::config::{EncoderConfig, EvlConfig, UpsamplerConfig};
 use egovox_evl::cpu::CpuEvl;
-use egovox_evl::data::{SceneData, Snippet, SnippetOptions, Stream, VoxelGrid};
 use egovox_evl::dpt::Dpt;
 use egovox_evl::flops;
 use egovox_evl::lifter::{Lifter, LifterInput, Pose};
 use egovox_evl::net3d::{Evl3d, NECK_WIDTHS, Net3dConfig, simple_nms3d, voxel_to_obbs};
+use egovox_evl::snippet::{Snippet, VoxelGrid};
 use egovox_evl::vit::DinoV2;
 use egovox_evl::weights::rule_tensor;
+use egovox_geom::Stream;
+use egovox_train::data::{SceneData, SnippetOptions};
 
 const SCENE_SEED: u64 = 8;
 const FRAMES: usize = 10;

@@ -21,10 +21,11 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use crate::config::{Aggregation, EncoderConfig, EvlConfig, UpsamplerConfig};
-use crate::data::{Snippet, Stream, VoxelGrid};
 use crate::lifter::{CameraTw, Lifter, Pose, voxel_centres};
 use crate::net3d::{DecodeConfig, HeadActivation, HeadsOutput, ObbDetections, simple_nms3d};
+use crate::snippet::{Snippet, VoxelGrid};
 use crate::weights::fnv1a64;
+use egovox_geom::Stream;
 use egovox_ops::{
     Conv3dConfig, accumulate_frame_samples, bilinear_sample_2d, channel_affine, conv3d,
     upsample_trilinear3d_x2,
@@ -54,7 +55,7 @@ pub enum CpuEvlError {
         source: candle_core::Error,
     },
     #[error(transparent)]
-    Data(#[from] crate::data::DataError),
+    Snippet(#[from] crate::snippet::SnippetError),
     #[error(transparent)]
     Net3d(#[from] crate::net3d::Net3dError),
     #[error(transparent)]
@@ -770,7 +771,7 @@ impl CpuEvl {
 
     /// Sets the parameters from `tensors` whose keys are the parameter keys behind `prefix`
     /// (strict, as [`Self::load`]).
-    pub(crate) fn set_from(
+    pub fn set_from(
         &self,
         tensors: &HashMap<String, Tensor>,
         prefix: &str,

@@ -15,7 +15,8 @@ use std::collections::VecDeque;
 use candle_core::{Device, Tensor};
 use egovox_geom::{CameraCalibration, Se3};
 
-use crate::data::{Snippet, Stream, StreamSnippet, VoxelGrid, camera_tw, pose_from_se3};
+use crate::snippet::{Snippet, StreamSnippet, VoxelGrid, camera_tw, pose_from_se3};
+use egovox_geom::Stream;
 
 /// Why an input was refused or no snippet can be built.
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -72,7 +73,7 @@ impl WindowConfig {
         Self {
             streams,
             t_frames,
-            max_points_per_frame: crate::data::DEFAULT_MAX_POINTS_PER_FRAME,
+            max_points_per_frame: crate::snippet::DEFAULT_MAX_POINTS_PER_FRAME,
             // half a frame at 10 Hz
             match_tolerance_ns: 50_000_000,
         }
@@ -403,7 +404,7 @@ pub fn decode_frame(
             decoded.height()
         )));
     }
-    let planes = crate::data::snippet::planar_f32(decoded, stream);
+    let planes = crate::snippet::planar_f32(decoded, stream);
     Ok(LiveFrame {
         time_ns,
         planes,
@@ -461,7 +462,7 @@ pub fn world_boxes(dets: &crate::net3d::ObbDetections, grid: &VoxelGrid) -> Vec<
         nalgebra::Translation3::from(p.t),
         nalgebra::UnitQuaternion::from_matrix(&p.r),
     );
-    crate::eval::detections_from_rows(dets)
+    crate::net3d::detections_from_rows(dets)
         .into_iter()
         .zip(&dets.class_probs)
         .map(|(d, probs)| WorldBox {

@@ -19,10 +19,11 @@ use candle_core::{DType, Device, Tensor};
 
 use crate::config::{ConfigError, EncoderConfig, EvlConfig};
 use crate::cpu::{CpuEvl, CpuEvlError, HeadSet, InputAblation, LiftedVolume};
-use crate::data::{Snippet, Stream, VoxelGrid};
 use crate::net3d::{HeadsOutput, ObbDetections};
 use crate::released::{ReleasedError, ReleasedEvl, VIT_PREFIX, state_dict_spec};
+use crate::snippet::{Snippet, VoxelGrid};
 use crate::weights::{TensorSpec, WeightStore, WeightsError, rule_tensor};
+use egovox_geom::Stream;
 
 /// The configs shipped with the crate, embedded so that a deployed binary can name the variant
 /// a weights file belongs to without the source tree.

@@ -19,14 +19,15 @@ use candle_nn::var_builder::SimpleBackend;
 
 use crate::config::{EncoderConfig, EvlConfig, UpsamplerConfig};
 use crate::cpu::{HeadSet, InputAblation, LiftedVolume, StageTimes};
-use crate::data::{Snippet, Stream, VoxelGrid};
 use crate::dpt::Dpt;
 use crate::lifter::{CameraTw, Lifter, LifterInput, Pose};
 use crate::net3d::{
     Evl3d, HeadsOutput, NeckOutput, Net3dConfig, ObbDetections, simple_nms3d, voxel_to_obbs,
 };
+use crate::snippet::{Snippet, VoxelGrid};
 use crate::vit::DinoV2;
 use crate::weights::{TensorSpec, WeightStore};
+use egovox_geom::Stream;
 
 /// Where the DINOv2 weights sit in the released state_dict.
 pub const VIT_PREFIX: &str = "backbone2d.image_tokenizer.model.model";

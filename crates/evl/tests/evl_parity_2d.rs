@@ -4,15 +4,17 @@
 //! tolerances are those of the fixture README: a module fed the stored reference inputs within
 //! 1e-5 x abs-max, lifted volumes within 1e-3 absolute, masks / counts / validity exact.
 
+mod common;
+
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::{Mutex, OnceLock};
 
 use candle_core::{DType, Device, Tensor};
+use common::fixtures::{self, FixtureSet};
 use egovox_evl::config::FreeSpaceMode;
 use egovox_evl::config::{EncoderConfig, EvlConfig};
 use egovox_evl::dpt::Dpt;
-use egovox_evl::fixtures::{self, FixtureSet};
 use egovox_evl::lifter::{Lifter, LifterOutput, SnippetGeometry, voxel_centres};
 use egovox_evl::vit::DinoV2;
 use egovox_evl::weights::{Manifest, WeightStore, rule_tensor};

@@ -6,11 +6,13 @@
 //! chained float tensors within 1e-4 x abs-max, the NMS maxima and the top-k selection exactly
 //! (up to near-ties listed in the fixture diagnostics), boxes within 1e-4 x abs-max per field.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
-use egovox_evl::fixtures::{self, Fixture};
+use common::fixtures::{self, Fixture};
 use egovox_evl::net3d::{Evl3d, Evl3dOutput, Net3dConfig, OBB_ROW_LEN};
 use egovox_evl::weights::{Manifest, WeightStore, fnv1a64, rule_u_s};
 

@@ -7,11 +7,13 @@
 //! exact; NMS maxima and boxes as sets, where only the near-ties the fixture's diagnostics count
 //! (and boxes at the top-k cut) may flip.
 
+mod common;
+
 use std::collections::BTreeMap;
 
 use candle_core::{DType, Device, Tensor};
+use common::fixtures::{self, Fixture, FixtureSet};
 use egovox_evl::config::{EvlConfig, FreeSpaceMode};
-use egovox_evl::fixtures::{self, Fixture, FixtureSet};
 use egovox_evl::lifter::SnippetGeometry;
 use egovox_evl::released::{ReleasedEvl, ReleasedForward, ReleasedInput};
 use egovox_evl::weights::{Manifest, WeightStore};

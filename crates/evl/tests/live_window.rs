@@ -7,15 +7,17 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use candle_core::Tensor;
-use egovox_evl::data::{SceneData, SnippetOptions, Stream, VoxelGrid};
 use egovox_evl::live::{
     LiveError, SnippetWindow, WindowConfig, decode_frame, grid_spec, voxel_grid, world_boxes,
 };
 use egovox_evl::net3d::{DecodeConfig, voxel_to_obbs};
+use egovox_evl::snippet::VoxelGrid;
+use egovox_geom::Stream;
 use egovox_import::{ImportOptions, import_ase};
 use egovox_proto::v1;
 use egovox_recording::RecordingReader;
 use egovox_sim::{SimConfig, simulate};
+use egovox_train::data::{SceneData, SnippetOptions};
 use nalgebra::Vector3;
 
 const SEED: u64 = 8;

@@ -2,12 +2,14 @@
 //! formats, the backbone file, and every bad checkpoint refused with file, key and both
 //! shapes or dtypes before a model exists.
 
+mod common;
+
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
+use common::fixtures;
 use egovox_evl::config::EvlConfig;
-use egovox_evl::fixtures;
 use egovox_evl::model::{self, EvlModel, ModelError, ModelFiles};
 use egovox_evl::released::{VIT_PREFIX, state_dict_spec};
 use egovox_evl::weights::{Manifest, TensorSpec};

@@ -5,7 +5,7 @@
 //! geometry and oriented boxes with exact 3D IoU.
 //! Inputs/outputs: plain values (nalgebra f64 types, slices); errors as [`GeomError`].
 //! It never does I/O, never logs, never allocates on the per-point camera paths, and never
-//! imports zenoh or tokio: pure, deterministic math only.
+//! imports the bus or an async runtime: pure, deterministic math only.
 
 #![warn(missing_docs)]
 

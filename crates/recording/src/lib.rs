@@ -6,7 +6,7 @@
 //! recovers the complete chunks of truncated or damaged files, reporting where the data stops.
 //! Inputs: topics, message types, timestamps and encoded payloads; outputs: `.mcap` files,
 //! [`RecordedMessage`]s and [`InspectReport`]s. This crate is plain synchronous file I/O: it
-//! never touches zenoh, never starts a tokio runtime, and never reads the wall clock.
+//! never touches the bus, never starts an async runtime, and never reads the wall clock.
 
 #![warn(missing_docs)]
 

@@ -77,7 +77,7 @@ pub struct DetectorSummary {
 pub fn volume_input(
     vol: &v1::Volume,
     model: &EvlModel,
-) -> Result<(Tensor, egovox_evl::data::VoxelGrid), String> {
+) -> Result<(Tensor, egovox_evl::snippet::VoxelGrid), String> {
     let g = vol.grid.as_ref().ok_or("volume without grid")?;
     let spec = VoxelGridSpec::try_from(g).map_err(|e| e.to_string())?;
     let grid = voxel_grid(&spec);

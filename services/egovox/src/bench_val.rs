@@ -111,7 +111,7 @@ fn import(scene: &Path, out: &Path) -> anyhow::Result<()> {
 
 /// Acc (mean distance, m) and Prec@5cm of the scene's semi-dense points against its GT mesh.
 fn points_surface(scene: &Path) -> anyhow::Result<(f64, f64)> {
-    let data = egovox_evl::data::SceneData::open(scene)
+    let data = egovox_train::data::SceneData::open(scene)
         .with_context(|| format!("opening {}", scene.display()))?;
     let mesh = read_ply_mesh(&scene.join("gt_mesh.ply"))?;
     let bvh = TriangleBvh::build(&mesh);

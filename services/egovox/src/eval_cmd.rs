@@ -116,7 +116,7 @@ fn eval_snippets(
     json: bool,
 ) -> anyhow::Result<()> {
     use egovox_evl::cpu::{CpuEvl, InputAblation};
-    use egovox_evl::eval::{SnippetEvalConfig, evaluate_snippets};
+    use egovox_train::eval::{SnippetEvalConfig, evaluate_snippets};
     let cfg = egovox_evl::config::EvlConfig::load(config)
         .with_context(|| format!("loading the model config {}", config.display()))?;
     let mut net = CpuEvl::new(&cfg, 0).context("building the model")?;
@@ -126,7 +126,7 @@ fn eval_snippets(
     net.load(model)
         .with_context(|| format!("loading the weights {}", model.display()))?;
     net.set_inference(true);
-    let mut scenes = egovox_evl::train::TrainingData::open(data)
+    let mut scenes = egovox_train::train::TrainingData::open(data)
         .with_context(|| format!("opening the scenes in {}", data.display()))?
         .scenes;
     if let Some(n) = count {

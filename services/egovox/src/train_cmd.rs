@@ -13,7 +13,7 @@ use std::path::PathBuf;
 use anyhow::{Context, bail};
 use egovox_evl::config::EvlConfig;
 use egovox_evl::cpu::CpuEvl;
-use egovox_evl::train::{
+use egovox_train::train::{
     CheckpointPaths, LossConfig, TrainConfig, Trainer, TrainingData, set_num_threads,
 };
 

@@ -1,6 +1,6 @@
 //! EFM3D's snippet-level protocol, live and offline: the evaluator node fed a recording's
 //! `gt/obbs` + `gt/visible` (an imported simulated scene) and the cpu model's detections of some
-//! snippets gives the snippet mAP that `egovox eval snippets` (`egovox_evl::eval`) computes on
+//! snippets gives the snippet mAP that `egovox eval snippets` (`egovox_train::eval`) computes on
 //! the scene folder for the same snippets, where the GT of a snippet is the boxes visible in any
 //! of its frames whose centre is in the grid.
 
@@ -12,13 +12,13 @@ use egovox_bus::{NodeContext, Pace};
 use egovox_evaluator::{EvaluatorConfig, run};
 use egovox_evl::config::EvlConfig;
 use egovox_evl::cpu::{CpuEvl, InputAblation};
-use egovox_evl::data::{SceneData, SnippetOptions, VoxelGrid};
-use egovox_evl::eval::{
-    SnippetEvalConfig, detections_from_rows, evaluate_snippets, snippet_end_frames,
-};
+use egovox_evl::net3d::detections_from_rows;
+use egovox_evl::snippet::VoxelGrid;
 use egovox_import::{ImportOptions, import_ase};
 use egovox_proto::{Named, topics, v1};
 use egovox_recording::RecordingReader;
+use egovox_train::data::{SceneData, SnippetOptions};
+use egovox_train::eval::{SnippetEvalConfig, evaluate_snippets, snippet_end_frames};
 
 fn workspace(rel: &str) -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))

@@ -14,9 +14,10 @@ use std::sync::Arc;
 use anyhow::Context;
 use egovox_bus::{Input, NodeContext};
 use egovox_evl::cpu::InputAblation;
-use egovox_evl::data::{Stream, VoxelGrid};
 use egovox_evl::live::{SnippetWindow, WindowConfig, decode_frame, grid_spec};
 use egovox_evl::model::{EvlModel, ModelFiles};
+use egovox_evl::snippet::VoxelGrid;
+use egovox_geom::Stream;
 use egovox_proto::volume::encode_volume_f32;
 use egovox_proto::{topics, v1};
 

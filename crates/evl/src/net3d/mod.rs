@@ -14,6 +14,9 @@ mod neck;
 
 use candle_core::Tensor;
 use candle_nn::VarBuilder;
+use egovox_geom::{Obb, Se3};
+use egovox_metrics::detection::Detection;
+use nalgebra::{Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
 pub use decode::{
     DecodeConfig, DecodedBox, OBB_ROW_LEN, ObbDetections, ObbRow, PAD_VAL, PoseTw, ROW_INST_ID,
@@ -175,4 +178,39 @@ impl Evl3d {
             obbs,
         })
     }
+}
+
+/// The valid rows of a decoding as metric detections (in the frame of the rows).
+pub fn detections_from_rows(dets: &ObbDetections) -> Vec<Detection> {
+    dets.rows[..dets.num_valid()]
+        .iter()
+        .map(|r| {
+            let p = ROW_POSE;
+            let rot = Matrix3::new(
+                r[p] as f64,
+                r[p + 1] as f64,
+                r[p + 2] as f64,
+                r[p + 3] as f64,
+                r[p + 4] as f64,
+                r[p + 5] as f64,
+                r[p + 6] as f64,
+                r[p + 7] as f64,
+                r[p + 8] as f64,
+            );
+            let t = Vector3::new(r[p + 9] as f64, r[p + 10] as f64, r[p + 11] as f64);
+            let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&rot));
+            Detection {
+                obb: Obb {
+                    t_world_object: Se3::from_parts(Translation3::from(t), q),
+                    size: Vector3::new(
+                        (r[1] - r[0]) as f64,
+                        (r[3] - r[2]) as f64,
+                        (r[5] - r[4]) as f64,
+                    ),
+                },
+                class_id: r[ROW_SEM_ID] as u32,
+                score: r[ROW_PROB] as f64,
+            }
+        })
+        .collect()
 }

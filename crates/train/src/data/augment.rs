@@ -16,9 +16,9 @@ use nalgebra::{Rotation3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::snippet::Snippet;
 use super::{DataError, Stream};
-use crate::lifter::Pose;
+use egovox_evl::lifter::Pose;
+use egovox_evl::snippet::Snippet;
 
 /// Ranges of the photometric draws.
 #[derive(Debug, Clone, PartialEq)]

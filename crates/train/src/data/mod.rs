@@ -18,13 +18,16 @@ use std::path::PathBuf;
 pub use augment::{
     AugmentRecord, Augmentation, GeometricAugment, PhotometricAugment, PhotometricParams,
 };
-pub use scene::{NUM_CLASSES, SceneBox, SceneCamera, SceneData};
-pub use snippet::{
-    DEFAULT_MAX_POINTS_PER_FRAME, Snippet, SnippetOptions, StreamSnippet, camera_tw, pose_from_se3,
-};
+pub use scene::{NUM_CLASSES, SceneCamera, SceneData};
+pub use snippet::SnippetOptions;
 pub use targets::{
-    OccupancyRays, TargetBuilder, TargetConfig, Targets, VoxelBox, VoxelGrid, YawConvention,
+    OccupancyRays, TargetBuilder, TargetConfig, Targets, VoxelBox, YawConvention,
     canonical_yaw_size,
+};
+// The snippet types of the model crate, which every part of this one builds or reads.
+pub use egovox_evl::snippet::{
+    DEFAULT_MAX_POINTS_PER_FRAME, SceneBox, Snippet, SnippetError, StreamSnippet, VoxelGrid,
+    camera_tw, pose_from_se3,
 };
 
 pub use egovox_geom::Stream;
@@ -60,7 +63,9 @@ pub enum DataError {
     #[error(transparent)]
     Geom(#[from] egovox_geom::GeomError),
     #[error(transparent)]
-    Lifter(#[from] crate::lifter::LifterError),
+    Lifter(#[from] egovox_evl::lifter::LifterError),
+    #[error(transparent)]
+    Snippet(#[from] egovox_evl::snippet::SnippetError),
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
 }

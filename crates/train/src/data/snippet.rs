@@ -1,24 +1,23 @@
-//! Snippets: T consecutive frames of a scene with everything EVL consumes or is trained on.
+//! Snippets of a scene folder: T consecutive frames read into an [`egovox_evl::snippet::Snippet`].
 //!
-//! Input: a [`SceneData`] and the snippet's last frame. Output: a [`Snippet`] with, per stream,
-//! images `(T, C, H, W)` f32 in [0, 1] (RGB 3 channels, SLAM 1) and one [`CameraTw`] per frame;
-//! `T_world_snippet` (the first frame's rig, as in the reference) and `T_snippet_rig` per frame
-//! as lifter [`Pose`]s; the world points observed at each frame (EFM3D-filtered, most certain
-//! first, at most N); the GT boxes visible in any frame; and the RGB ray-distance depth in
-//! metres `(T, H, W)` (0 = no depth). The rig is the device frame (left SLAM camera).
+//! Input: a [`SceneData`] and the snippet's last frame. Output: the snippet with, per stream,
+//! the images of those frames read and checked against the calibration's size, the points
+//! observed at each frame, the GT boxes visible in any frame and, when asked, the RGB
+//! ray-distance depth in metres (0 = no depth).
 
 use std::path::Path;
 
 use candle_core::{Device, Tensor};
-use egovox_geom::{CameraCalibration, CameraModelKind, Se3};
+use egovox_geom::CameraCalibration;
 use rayon::prelude::*;
 
-use super::scene::{SceneBox, SceneCamera, SceneData};
-use super::{DataError, Stream};
-use crate::lifter::{CameraTw, LifterInput, Pose};
+use egovox_evl::lifter::Pose;
+use egovox_evl::snippet::{
+    DEFAULT_MAX_POINTS_PER_FRAME, Snippet, StreamSnippet, camera_tw, planar_f32, pose_from_se3,
+};
 
-/// EFM3D keeps at most this many points per frame.
-pub const DEFAULT_MAX_POINTS_PER_FRAME: usize = 20_000;
+use super::scene::{SceneCamera, SceneData};
+use super::{DataError, Stream};
 
 /// What a snippet holds.
 #[derive(Debug, Clone, PartialEq)]
@@ -42,82 +41,6 @@ impl Default for SnippetOptions {
             load_depth: true,
         }
     }
-}
-
-/// The frames of one camera stream in a snippet.
-#[derive(Debug, Clone)]
-pub struct StreamSnippet {
-    pub stream: Stream,
-    /// `(T, C, H, W)` f32 in [0, 1], stored orientation (sideways, like Aria).
-    pub images: Tensor,
-    /// The calibration at the image size.
-    pub calibration: CameraCalibration,
-    /// One CameraTW per frame (the calibration is fixed over a scene).
-    pub cams: Vec<CameraTw>,
-}
-
-/// T consecutive frames of a scene.
-#[derive(Debug, Clone)]
-pub struct Snippet {
-    /// Scene frame indices, ascending and consecutive.
-    pub frames: Vec<usize>,
-    pub times_ns: Vec<i64>,
-    /// `T_world_snippet` = `T_world_rig` of the first frame.
-    pub t_world_snippet: Pose,
-    /// `T_snippet_rig` per frame (shared by all streams: they are captured together).
-    pub ts_snippet_rig: Vec<Pose>,
-    pub streams: Vec<StreamSnippet>,
-    /// World points observed at each frame, most certain first.
-    pub points_world: Vec<Vec<[f32; 3]>>,
-    /// GT boxes visible in any frame of the snippet, world frame, in scene order.
-    pub boxes: Vec<SceneBox>,
-    /// `(T, H, W)` RGB ray distance (m), 0 where there is none; when loaded.
-    pub depth: Option<Tensor>,
-    /// The RGB calibration (of the depth maps and of the voxel anchor), when the scene has RGB.
-    pub rgb_calibration: Option<CameraCalibration>,
-}
-
-/// The lifter pose of an SE(3) transform.
-pub fn pose_from_se3(t: &Se3) -> Pose {
-    Pose {
-        r: t.rotation.to_rotation_matrix().into_inner(),
-        t: t.translation.vector,
-    }
-}
-
-/// The CameraTW of a Fisheye624 calibration: `T_camera_rig` = `T_camera_device`; the valid
-/// radius is the calibration's (the images are black outside it), or EFM3D's convention
-/// (RGB 760/1408 x width, SLAM 0.5 x width) when the calibration has none.
-pub fn camera_tw(cal: &CameraCalibration, stream: Stream) -> Result<CameraTw, DataError> {
-    if cal.kind != CameraModelKind::Fisheye624 || cal.params.len() != 15 {
-        return Err(DataError::Request(format!(
-            "camera `{}`: EVL needs a Fisheye624 calibration, got {} with {} parameters",
-            cal.label,
-            cal.kind.name(),
-            cal.params.len()
-        )));
-    }
-    let p = &cal.params;
-    let (w, h) = (f64::from(cal.width), f64::from(cal.height));
-    let r = if cal.valid_radius > 0.0 {
-        cal.valid_radius
-    } else {
-        match stream {
-            Stream::Rgb => 760.0 / 1408.0 * w,
-            Stream::SlamLeft | Stream::SlamRight => 0.5 * w,
-        }
-    };
-    let mut dist = [0.0; 12];
-    dist.copy_from_slice(&p[3..15]);
-    Ok(CameraTw {
-        width: w,
-        height: h,
-        f: [p[0], p[0]],
-        c: [p[1], p[2]],
-        valid_radius: [r, r],
-        t_camera_rig: pose_from_se3(&cal.t_camera_device()),
-        dist,
-    })
 }
 
 fn image_err(path: &Path, detail: impl Into<String>) -> DataError {
@@ -157,30 +80,6 @@ fn read_image(path: &Path, stream: Stream, cal: &CameraCalibration) -> Result<Ve
         ));
     }
     Ok(planar_f32(img, stream))
-}
-
-/// A decoded image as planar `C x H x W` f32 in [0, 1] with the stream's channels (RGB 3,
-/// SLAM 1 grey), converting from whatever colour type it was stored in.
-pub(crate) fn planar_f32(img: image::DynamicImage, stream: Stream) -> Vec<f32> {
-    let hw = (img.width() * img.height()) as usize;
-    match stream {
-        Stream::Rgb => {
-            let rgb = img.into_rgb8();
-            let mut out = vec![0f32; 3 * hw];
-            for (i, px) in rgb.pixels().enumerate() {
-                for c in 0..3 {
-                    out[c * hw + i] = f32::from(px.0[c]) / 255.0;
-                }
-            }
-            out
-        }
-        Stream::SlamLeft | Stream::SlamRight => img
-            .into_luma8()
-            .into_raw()
-            .into_iter()
-            .map(|v| f32::from(v) / 255.0)
-            .collect(),
-    }
 }
 
 /// A ray-distance depth map (uint16 mm) in metres.
@@ -345,78 +244,4 @@ fn load_stream(cam: &SceneCamera, frames: &[usize]) -> Result<StreamSnippet, Dat
         calibration: cal.clone(),
         cams: vec![tw; frames.len()],
     })
-}
-
-impl Snippet {
-    /// Number of frames.
-    pub fn len(&self) -> usize {
-        self.frames.len()
-    }
-
-    /// Whether the snippet has no frames (never true for a sampled snippet).
-    pub fn is_empty(&self) -> bool {
-        self.frames.is_empty()
-    }
-
-    /// The frames of a stream, when it was loaded.
-    pub fn stream(&self, stream: Stream) -> Option<&StreamSnippet> {
-        self.streams.iter().find(|s| s.stream == stream)
-    }
-
-    /// `T_world_rig` per frame.
-    pub fn ts_world_rig(&self) -> Vec<Pose> {
-        self.ts_snippet_rig
-            .iter()
-            .map(|p| self.t_world_snippet.compose(p))
-            .collect()
-    }
-
-    /// `T_world_camera` of a loaded stream at snippet frame `k`.
-    pub fn t_world_camera(&self, stream: Stream, k: usize) -> Option<Pose> {
-        let s = self.stream(stream)?;
-        let cam = s.cams.get(k)?;
-        let rig = self.ts_snippet_rig.get(k)?;
-        Some(
-            self.t_world_snippet
-                .compose(rig)
-                .compose(&cam.t_camera_rig.inverse()),
-        )
-    }
-
-    /// `T_world_camera` of the RGB camera at every frame (also when RGB images were not
-    /// loaded), from the scene's RGB calibration.
-    pub fn ts_world_rgb_camera(&self) -> Option<Vec<Pose>> {
-        let t_rig_cam = pose_from_se3(&self.rgb_calibration.as_ref()?.t_device_camera);
-        Some(
-            self.ts_world_rig()
-                .iter()
-                .map(|p| p.compose(&t_rig_cam))
-                .collect(),
-        )
-    }
-
-    /// The lifter input of one loaded stream for its feature maps `feat2d (T, C, Hf, Wf)`.
-    pub fn lifter_input<'a>(
-        &'a self,
-        stream: Stream,
-        feat2d: &'a Tensor,
-    ) -> Result<LifterInput<'a>, DataError> {
-        let s = self.stream(stream).ok_or_else(|| {
-            DataError::Request(format!("stream `{}` is not in the snippet", stream.name()))
-        })?;
-        let (t, ..) = feat2d.dims4()?;
-        if t != self.len() {
-            return Err(DataError::Request(format!(
-                "{t} feature maps for a snippet of {} frames",
-                self.len()
-            )));
-        }
-        Ok(LifterInput {
-            feat2d,
-            cams: &s.cams,
-            t_world_snippet: self.t_world_snippet,
-            ts_snippet_rig: &self.ts_snippet_rig,
-            points_world: &self.points_world,
-        })
-    }
 }

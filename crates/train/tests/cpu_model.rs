@@ -11,12 +11,12 @@ use std::time::Instant;
 use candle_core::{DType, Device, Tensor};
 use egovox_evl::config::{Aggregation, EncoderConfig, EvlConfig};
 use egovox_evl::cpu::{CpuEvl, CpuEvlError};
-use egovox_evl::data::{SceneData, SnippetOptions, Stream};
-use egovox_evl::train::{
+use egovox_sim::{SimConfig, simulate};
+use egovox_train::data::{SceneData, SnippetOptions, Stream};
+use egovox_train::train::{
     CheckpointPaths, LossConfig, LossWeights, Sample, TrainConfig, Trainer, TrainingData,
     compute_losses,
 };
-use egovox_sim::{SimConfig, simulate};
 
 const SEED: u64 = 8;
 const END_FRAME: usize = 19;

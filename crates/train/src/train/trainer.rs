@@ -18,11 +18,11 @@ use serde::{Deserialize, Serialize};
 use super::losses::{LossConfig, LossTerms, compute_losses};
 use super::plot::save_loss_curve;
 use super::schedule::{AdamW, AdamWParams, LrSchedule};
-use crate::cpu::{CpuEvl, CpuEvlError};
 use crate::data::{
     Augmentation, DataError, GeometricAugment, PhotometricAugment, SceneData, Snippet,
     SnippetOptions, TargetBuilder, TargetConfig, Targets, VoxelGrid,
 };
+use egovox_evl::cpu::{CpuEvl, CpuEvlError};
 
 /// Errors of training.
 #[derive(Debug, thiserror::Error)]
@@ -31,6 +31,8 @@ pub enum TrainError {
     Model(#[from] CpuEvlError),
     #[error(transparent)]
     Data(#[from] DataError),
+    #[error(transparent)]
+    Snippet(#[from] egovox_evl::snippet::SnippetError),
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
     #[error("{what}: {}", path.display())]
@@ -61,7 +63,7 @@ pub struct TrainConfig {
     /// Inputs the model is trained without (the point or free-space mask zeroed in every
     /// forward pass), for the paper's input ablations.
     #[serde(default)]
-    pub ablation: crate::cpu::InputAblation,
+    pub ablation: egovox_evl::cpu::InputAblation,
 }
 
 impl Default for TrainConfig {
@@ -79,7 +81,7 @@ impl Default for TrainConfig {
             checkpoint_every: 100,
             loss: LossConfig::default(),
             augment: true,
-            ablation: crate::cpu::InputAblation::default(),
+            ablation: egovox_evl::cpu::InputAblation::default(),
         }
     }
 }
@@ -361,7 +363,7 @@ impl Trainer {
                 path: paths.state.clone(),
             });
         }
-        let ablation = crate::cpu::InputAblation {
+        let ablation = egovox_evl::cpu::InputAblation {
             no_points: state.no_points,
             no_free_space: state.no_free_space,
         };

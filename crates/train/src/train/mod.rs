@@ -1,6 +1,6 @@
 //! Training of the cpu EVL model on folders of simulated (ASE-layout) scenes.
 //!
-//! Inputs: a [`crate::cpu::CpuEvl`], a [`TrainConfig`] and a folder of `scene_*` sub-folders.
+//! Inputs: a [`egovox_evl::cpu::CpuEvl`], a [`TrainConfig`] and a folder of `scene_*` sub-folders.
 //! Outputs: the trained model (safetensors), a resumable checkpoint (model, AdamW moments,
 //! step, seed and loss history) and a loss-curve PNG. [`losses`] holds the loss terms,
 //! [`schedule`] the learning rate and the optimiser, [`trainer`] the loop; every random draw

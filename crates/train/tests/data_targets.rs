@@ -9,14 +9,14 @@ use std::time::Instant;
 
 use candle_core::{DType, Device, IndexOp, Tensor};
 use egovox_evl::config::EvlConfig;
-use egovox_evl::data::{
-    Augmentation, GeometricAugment, PhotometricAugment, SceneData, Snippet, Stream, TargetBuilder,
-    TargetConfig, Targets, VoxelGrid, YawConvention,
-};
 use egovox_evl::lifter::Pose;
 use egovox_evl::net3d::{DecodeConfig, voxel_to_obbs};
 use egovox_geom::{Obb, iou_3d};
 use egovox_sim::{SimConfig, SimOutput, simulate};
+use egovox_train::data::{
+    Augmentation, GeometricAugment, PhotometricAugment, SceneData, Snippet, Stream, TargetBuilder,
+    TargetConfig, Targets, VoxelGrid, YawConvention,
+};
 use nalgebra::{Point3, Rotation3, Vector2, Vector3};
 
 const SEED: u64 = 8;
@@ -199,7 +199,7 @@ fn points_are_seen_by_a_slam_camera_of_their_frame_and_fill_the_grid() {
     }
     let capped = scene.snippet_with(
         END_FRAME,
-        &egovox_evl::data::SnippetOptions {
+        &egovox_train::data::SnippetOptions {
             max_points_per_frame: 7,
             streams: vec![Stream::Rgb],
             load_depth: false,

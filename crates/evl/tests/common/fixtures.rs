@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use candle_core::{DType, Device, Tensor};
 use serde::Deserialize;
 
-use crate::weights::{fnv1a64, rule_u_s};
+use egovox_evl::weights::{fnv1a64, rule_u_s};
 
 /// Errors of fixture loading and comparison.
 #[derive(Debug, thiserror::Error)]

@@ -14,107 +14,13 @@ use std::sync::{Arc, Mutex};
 
 use candle_core::{Device, Tensor};
 use egovox_geom::{CameraCalibration, Obb, Se3};
-use nalgebra::{Matrix3, Rotation3, Translation3, UnitQuaternion, Vector2, Vector3};
+use nalgebra::{Matrix3, Translation3, UnitQuaternion, Vector2, Vector3};
 use rayon::prelude::*;
 
 use super::DataError;
-use super::snippet::Snippet;
-use crate::config::{EvlConfig, LifterConfig};
-use crate::lifter::{Pose, voxel_pose};
-
-/// The voxel grid of a snippet.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct VoxelGrid {
-    /// `T_world_voxel`.
-    pub t_world_voxel: Pose,
-    /// Voxels along (D, H, W) = (z, y, x).
-    pub dims_dhw: [usize; 3],
-    /// `[x_min, x_max, y_min, y_max, z_min, z_max]` in the voxel frame (m).
-    pub extent: [f64; 6],
-}
-
-impl VoxelGrid {
-    /// A grid at `t_world_voxel` with the lifter's size and extent.
-    pub fn new(t_world_voxel: Pose, cfg: &LifterConfig) -> Self {
-        Self {
-            t_world_voxel,
-            dims_dhw: cfg.voxel_size_dhw,
-            extent: cfg.voxel_extent,
-        }
-    }
-
-    /// The released EVL grid: gravity aligned at the RGB camera of the snippet's last frame.
-    pub fn for_snippet(snippet: &Snippet, cfg: &LifterConfig) -> Result<Self, DataError> {
-        let cams = snippet.ts_world_rgb_camera().ok_or_else(|| {
-            DataError::Request("the voxel grid is anchored at the RGB camera: no RGB".into())
-        })?;
-        let last = cams
-            .last()
-            .ok_or_else(|| DataError::Request("empty snippet".into()))?;
-        Ok(Self::new(voxel_pose(last)?, cfg))
-    }
-
-    /// The same grid turned by `yaw` (rad) about its own z axis through its origin (the anchor
-    /// camera's centre); this is what varies the boxes' yaws in the voxel frame.
-    pub fn rotated_about_z(&self, yaw: f64) -> Self {
-        let rz = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw).into_inner();
-        Self {
-            t_world_voxel: self.t_world_voxel.compose(&Pose {
-                r: rz,
-                t: Vector3::zeros(),
-            }),
-            ..*self
-        }
-    }
-
-    /// Voxel side lengths along x, y, z (m).
-    pub fn voxel_m(&self) -> [f64; 3] {
-        let e = self.extent;
-        let [d, h, w] = self.dims_dhw;
-        [
-            (e[1] - e[0]) / w as f64,
-            (e[3] - e[2]) / h as f64,
-            (e[5] - e[4]) / d as f64,
-        ]
-    }
-
-    /// Number of voxels.
-    pub fn num_voxels(&self) -> usize {
-        self.dims_dhw.iter().product()
-    }
-
-    /// `(d, h, w)` of the voxel containing a voxel-frame point (`floor((p - min) / voxel_m)`,
-    /// the lifter's binning); None outside the grid or for NaN.
-    pub fn voxel_of(&self, p: &Vector3<f64>) -> Option<[usize; 3]> {
-        let e = self.extent;
-        let vm = self.voxel_m();
-        let [nd, nh, nw] = self.dims_dhw;
-        let g = [
-            ((p.z - e[4]) / vm[2]).floor(),
-            ((p.y - e[2]) / vm[1]).floor(),
-            ((p.x - e[0]) / vm[0]).floor(),
-        ];
-        let inside = |v: f64, n: usize| v >= 0.0 && v < n as f64;
-        (inside(g[0], nd) && inside(g[1], nh) && inside(g[2], nw))
-            .then(|| [g[0] as usize, g[1] as usize, g[2] as usize])
-    }
-
-    /// Flat index `d*H*W + h*W + w`.
-    pub fn flat(&self, [d, h, w]: [usize; 3]) -> usize {
-        (d * self.dims_dhw[1] + h) * self.dims_dhw[2] + w
-    }
-
-    /// Centre of a voxel in the voxel frame (m).
-    pub fn centre(&self, [d, h, w]: [usize; 3]) -> Vector3<f64> {
-        let e = self.extent;
-        let vm = self.voxel_m();
-        Vector3::new(
-            e[0] + (w as f64 + 0.5) * vm[0],
-            e[2] + (h as f64 + 0.5) * vm[1],
-            e[4] + (d as f64 + 0.5) * vm[2],
-        )
-    }
-}
+use egovox_evl::config::EvlConfig;
+use egovox_evl::lifter::Pose;
+use egovox_evl::snippet::{Snippet, VoxelGrid};
 
 /// How a box's yaw about the voxel z axis is reduced by its symmetries.
 ///
@@ -617,6 +523,7 @@ impl RayCaster {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Rotation3;
 
     fn grid(n: usize) -> VoxelGrid {
         VoxelGrid {

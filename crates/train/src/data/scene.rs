@@ -11,9 +11,10 @@ use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 
 use egovox_aria::{Diagnostics, calib, obb_csv, points, trajectory};
-use egovox_geom::{CameraCalibration, Obb, Se3};
+use egovox_geom::{CameraCalibration, Se3};
 
 use super::{DataError, Stream};
+use egovox_evl::snippet::SceneBox;
 
 pub use egovox_proto::taxonomy::NUM_CLASSES;
 
@@ -46,19 +47,6 @@ impl SceneCamera {
             .as_ref()
             .map(|d| d.join(format!("depth{frame:07}.png")))
     }
-}
-
-/// A ground-truth box of the scene (efm3d OBB CSV row).
-#[derive(Debug, Clone, PartialEq)]
-pub struct SceneBox {
-    /// `T_world_object` and full side lengths (m).
-    pub obb: Obb,
-    /// Instance id (`instance` column).
-    pub instance: i64,
-    /// Class id in `0..NUM_CLASSES`.
-    pub sem_id: u32,
-    /// Class name (`name` column).
-    pub name: String,
 }
 
 /// A scene folder: poses, cameras, GT boxes and semi-dense points.

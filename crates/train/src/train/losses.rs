@@ -15,7 +15,7 @@ use candle_core::{DType, Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::data::Targets;
-use crate::net3d::HeadsOutput;
+use egovox_evl::net3d::HeadsOutput;
 
 /// Loss weights (released EVL defaults in [`LossWeights::default`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -9,15 +9,14 @@
 //! `egovox-metrics`. Snippet end frames are spread evenly over each scene, so the result is a
 //! pure function of the data, the weights and the settings.
 
-use egovox_geom::{Obb, Se3};
 use egovox_metrics::detection::{
-    Detection, DetectionEvalConfig, DetectionMetrics, EvalGroup, GroundTruth, evaluate_detections,
+    DetectionEvalConfig, DetectionMetrics, EvalGroup, GroundTruth, evaluate_detections,
 };
-use nalgebra::{Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
-use crate::cpu::{CpuEvl, CpuEvlError, InputAblation};
-use crate::data::{DataError, SceneData, SnippetOptions, VoxelGrid};
-use crate::net3d::{ObbDetections, ROW_POSE, ROW_PROB, ROW_SEM_ID};
+use crate::data::{DataError, SceneData, SnippetOptions};
+use egovox_evl::cpu::{CpuEvl, CpuEvlError, InputAblation};
+use egovox_evl::net3d::detections_from_rows;
+use egovox_evl::snippet::VoxelGrid;
 
 /// Settings of [`evaluate_snippets`].
 #[derive(Debug, Clone, PartialEq)]
@@ -53,6 +52,8 @@ pub enum EvalError {
     #[error(transparent)]
     Data(#[from] DataError),
     #[error(transparent)]
+    Snippet(#[from] egovox_evl::snippet::SnippetError),
+    #[error(transparent)]
     Metrics(#[from] egovox_metrics::MetricsError),
     #[error("{0}")]
     Request(String),
@@ -84,41 +85,6 @@ pub fn snippet_end_frames(n: usize, t: usize, count: usize) -> Vec<usize> {
         .collect();
     ends.dedup();
     ends
-}
-
-/// The valid rows of a decoding as metric detections (in the frame of the rows).
-pub fn detections_from_rows(dets: &ObbDetections) -> Vec<Detection> {
-    dets.rows[..dets.num_valid()]
-        .iter()
-        .map(|r| {
-            let p = ROW_POSE;
-            let rot = Matrix3::new(
-                r[p] as f64,
-                r[p + 1] as f64,
-                r[p + 2] as f64,
-                r[p + 3] as f64,
-                r[p + 4] as f64,
-                r[p + 5] as f64,
-                r[p + 6] as f64,
-                r[p + 7] as f64,
-                r[p + 8] as f64,
-            );
-            let t = Vector3::new(r[p + 9] as f64, r[p + 10] as f64, r[p + 11] as f64);
-            let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&rot));
-            Detection {
-                obb: Obb {
-                    t_world_object: Se3::from_parts(Translation3::from(t), q),
-                    size: Vector3::new(
-                        (r[1] - r[0]) as f64,
-                        (r[3] - r[2]) as f64,
-                        (r[5] - r[4]) as f64,
-                    ),
-                },
-                class_id: r[ROW_SEM_ID] as u32,
-                score: r[ROW_PROB] as f64,
-            }
-        })
-        .collect()
 }
 
 /// The snippet's visible GT boxes whose centre is inside `grid`, in the voxel frame.

@@ -1,0 +1,5 @@
+//! Shared helpers of the model tests: the reference fixtures (discovery, loading, tolerances).
+
+#![allow(dead_code)]
+
+pub mod fixtures;
