@@ -76,6 +76,35 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
     run_graph(args, opts).await.map(|_| ())
 }
 
+/// A node task of the graph.
+type Task<T> = tokio::task::JoinHandle<anyhow::Result<T>>;
+
+/// A model node's summary line and the runtime values it adds to the report.
+type ModelNodeReport = (String, Vec<(&'static str, f64)>);
+
+/// The nodes of a run, started and announced, before the replayer starts.
+struct Nodes {
+    model_nodes: Vec<Task<ModelNodeReport>>,
+    tracker: Option<Task<egovox_tracker::TrackerSummary>>,
+    fuser: Option<Task<egovox_fuser::FuserSummary>>,
+    recorder: Option<Task<egovox_recorder::RecordSummary>>,
+    evaluator: Task<egovox_evaluator::EvaluatorSummary>,
+    /// The nodes that pace the replayer in lockstep (the ends of the chains and the sinks).
+    sinks: Vec<String>,
+    /// Every node the replayer waits for before its first tick.
+    all: Vec<String>,
+}
+
+/// What the nodes of a run returned once the stream ended.
+struct Finished {
+    record: Option<egovox_recorder::RecordSummary>,
+    node_lines: Vec<String>,
+    runtime: serde_json::Map<String, serde_json::Value>,
+    scene: Option<egovox_tracker::TrackerSummary>,
+    surface: Option<egovox_fuser::FuserSummary>,
+    eval: egovox_evaluator::EvaluatorSummary,
+}
+
 /// Runs the graph on a recording until its end (or until the monitor ends a looping replay);
 /// returns the evaluation report (with the runtime section).
 pub async fn run_graph(
@@ -103,59 +132,219 @@ pub async fn run_graph(
     let shutdown = ShutdownToken::new();
     egovox_bus::shutdown_on_signals(shutdown.clone());
     let bus = Bus::open(&args.bus.to_config()).await?;
-    let mut sinks = Vec::new();
-
     if args.foxglove && args.no_record {
         bail!("--foxglove converts the recorded run: drop --no-record");
     }
-    // Bind the viewer's ports first: a port in use is an error before anything starts.
-    let viewer = if args.view {
-        let cfg = args.viewer.to_config();
-        let listeners = egovox_viewer::Listeners::bind(&cfg).await?;
-        println!(
-            "viewer: web page http://{} | Foxglove ws://{}",
-            listeners.http_addr(),
-            listeners.ws_addr()
-        );
-        let ctx = NodeContext::new(&bus, "viewer", args.pace, shutdown.clone()).await?;
-        Some(tokio::spawn(egovox_viewer::run(ctx, cfg, listeners)))
-    } else {
-        None
-    };
-    let with_model = !args.no_model;
-    if args.surface == SurfaceArg::Occupancy && !with_model {
+    let viewer = start_viewer(&args, &bus, &shutdown).await?;
+    if args.surface == SurfaceArg::Occupancy && args.no_model {
         bail!(
             "--surface occupancy needs the model (drop --no-model or pick --surface gt-depth|none)"
         );
     }
-    let (model_config, weights) = (args.model.config_path(), args.model.weights_path());
-    // Loaded once, before anything starts (a missing or mismatched weight file names the first
-    // bad key), and shared by the three model nodes.
-    let model = if with_model {
-        let files = args.model.files();
-        let t0 = std::time::Instant::now();
-        let m = egovox_evl::model::EvlModel::load(&files).with_context(|| {
-            format!(
-                "model {} with {}",
-                model_config.display(),
-                weights.display()
-            )
-        })?;
-        println!(
-            "model: `{}` ({:.1} M parameters) from {} in {:.1} s",
-            m.variant(),
-            m.num_parameters() as f64 / 1e6,
-            weights.display(),
-            t0.elapsed().as_secs_f64()
-        );
-        Some(std::sync::Arc::new(m))
-    } else {
-        None
+    let model = load_model(&args)?;
+    let record_topics = opts
+        .record_topics
+        .clone()
+        .unwrap_or_else(|| RECORDED.map(String::from).to_vec());
+    let recorded =
+        egovox_recording::TopicFilter::globs(&record_topics).context("the recorder's topics")?;
+    let nodes = start_nodes(
+        &args,
+        &bus,
+        &shutdown,
+        &model,
+        &out_file,
+        &out_dir,
+        record_topics,
+    )
+    .await?;
+    let live = LiveCounts::subscribe(&bus, Arc::new(egovox_bus::NodeStats::new("demo"))).await?;
+
+    // Every node must be up before the first tick: a tick relayed to a node that is still
+    // loading its model would be lost, and the chain behind it would never report progress.
+    let mut all_nodes = nodes.all.clone();
+    if viewer.is_some() {
+        all_nodes.push("viewer".to_string());
+    }
+    bus.wait_for_nodes(&all_nodes, Duration::from_secs(60))
+        .await
+        .context("waiting for the pipeline's nodes")?;
+    let handle = ReplayHandle::default();
+    let replay_cfg = ReplayerConfig {
+        recording: recording.clone(),
+        rate: args.rate,
+        pace: args.pace,
+        looping: opts.looping,
+        end_s: opts.end_s,
+        wait_for: nodes.sinks.clone(),
+        // A lockstep stall is an error after this long without progress from the sinks. The
+        // released variants spend tens of seconds per snippet on a CPU (docs/BENCHMARKS.md), so
+        // their snippets get ten minutes; the cpu model's the replayer's default.
+        timeout_s: match model.as_deref() {
+            Some(egovox_evl::model::EvlModel::Released(_)) => 600.0,
+            _ => ReplayerConfig::default().timeout_s,
+        },
+        ..Default::default()
     };
+    let ctx = NodeContext::new(&bus, "replayer", args.pace, shutdown.clone()).await?;
+    let replayer = tokio::spawn(egovox_replayer::run_with_handle(
+        ctx,
+        replay_cfg,
+        handle.clone(),
+    ));
+
+    let started = Instant::now();
+    follow_replay(
+        &replayer, &handle, &bus, &mut opts, &recording, &live, started,
+    )
+    .await;
+    let replay = replayer.await.context("replayer task")??;
+    let done = nodes.finish().await?;
+    let wall = started.elapsed().as_secs_f64();
+
+    print_run(
+        quiet, demo, &args, &recording, wall, &replay, &done, &recorded,
+    )?;
+    print_live_counts(quiet, &live);
+    if let Some(t) = &done.scene {
+        let path = out_dir.join("scene_obbs.csv");
+        crate::write_scene_csv(&path, &t.scene)?;
+        let mut per_class: std::collections::BTreeMap<&str, usize> = Default::default();
+        for b in &t.scene.boxes {
+            *per_class.entry(b.class_name.as_str()).or_default() += 1;
+        }
+        let classes: Vec<String> = per_class.iter().map(|(c, n)| format!("{c} {n}")).collect();
+        say!(
+            quiet,
+            "  scene (tracker): {} updates, {} detections; {} tracked boxes ({}); written to {}",
+            t.updates,
+            t.detections,
+            t.scene.boxes.len(),
+            classes.join(", "),
+            path.display()
+        );
+    }
+    let report = run_report(&args, wall, &replay, done.runtime, &done.eval);
+    let files = egovox_evaluator::write_report(
+        &out_dir,
+        &report,
+        &done.eval.snippet_metrics,
+        &done.eval.surface,
+    )?;
+    if !quiet {
+        print_metrics(&report);
+    }
+    say!(
+        quiet,
+        "  report: {}",
+        files
+            .iter()
+            .map(|f| f.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    if let Some(f) = &done.surface {
+        write_surface(quiet, &args, f, &out_dir)?;
+    }
+    if args.foxglove {
+        let path = out_dir.join("foxglove.mcap");
+        let s = egovox_viz::export_foxglove(&out_file, &path)
+            .with_context(|| format!("exporting {} for Foxglove", out_file.display()))?;
+        if !quiet {
+            crate::import_cmd::print_foxglove_export(&s);
+        }
+    }
+    if let Some(v) = viewer {
+        say!(
+            quiet,
+            "viewer: the run is over; still serving its scene until Ctrl-C"
+        );
+        shutdown.cancelled().await;
+        let s = v.await.context("viewer task")??;
+        say!(
+            quiet,
+            "viewer: {} inputs, {} rejected; {} Foxglove clients, {} messages sent, {} dropped; {} web requests",
+            s.applied,
+            s.rejected,
+            s.clients_served,
+            s.messages_sent,
+            s.client_drops,
+            s.http_requests
+        );
+    }
+    if let Err(e) = bus.session().close().await {
+        tracing::debug!(error = %e, "session close");
+    }
+    Ok(report)
+}
+
+/// With `--view`: binds the viewer's ports (a port in use is an error before anything starts)
+/// and starts the viewer node.
+async fn start_viewer(
+    args: &PipelineArgs,
+    bus: &Bus,
+    shutdown: &ShutdownToken,
+) -> anyhow::Result<Option<Task<egovox_viewer::ViewerSummary>>> {
+    if !args.view {
+        return Ok(None);
+    }
+    let cfg = args.viewer.to_config();
+    let listeners = egovox_viewer::Listeners::bind(&cfg).await?;
+    println!(
+        "viewer: web page http://{} | Foxglove ws://{}",
+        listeners.http_addr(),
+        listeners.ws_addr()
+    );
+    let ctx = NodeContext::new(bus, "viewer", args.pace, shutdown.clone()).await?;
+    Ok(Some(tokio::spawn(egovox_viewer::run(ctx, cfg, listeners))))
+}
+
+/// The model, loaded once before anything starts (a missing or mismatched weight file names
+/// the first bad key) and shared by the three model nodes; None with `--no-model`.
+fn load_model(args: &PipelineArgs) -> anyhow::Result<Option<Arc<egovox_evl::model::EvlModel>>> {
+    if args.no_model {
+        return Ok(None);
+    }
+    let (model_config, weights) = (args.model.config_path(), args.model.weights_path());
+    let files = args.model.files();
+    let t0 = std::time::Instant::now();
+    let m = egovox_evl::model::EvlModel::load(&files).with_context(|| {
+        format!(
+            "model {} with {}",
+            model_config.display(),
+            weights.display()
+        )
+    })?;
+    println!(
+        "model: `{}` ({:.1} M parameters) from {} in {:.1} s",
+        m.variant(),
+        m.num_parameters() as f64 / 1e6,
+        weights.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(Some(Arc::new(m)))
+}
+
+/// Starts every node of the graph but the replayer (and the viewer): the model chain (lifter,
+/// detector, tracker), the surface chain (occupancy and fuser, or the fuser on GT depth), the
+/// recorder and the evaluator, each following the clock of the node before it.
+async fn start_nodes(
+    args: &PipelineArgs,
+    bus: &Bus,
+    shutdown: &ShutdownToken,
+    model: &Option<Arc<egovox_evl::model::EvlModel>>,
+    out_file: &Path,
+    out_dir: &Path,
+    record_topics: Vec<String>,
+) -> anyhow::Result<Nodes> {
+    let node = |name: &'static str| NodeContext::new(bus, name, args.pace, shutdown.clone());
+    let (model_config, weights) = (args.model.config_path(), args.model.weights_path());
+    let mut sinks = Vec::new();
+    let mut all = Vec::new();
     let mut model_nodes = Vec::new();
     let mut tracker = None;
-    if with_model {
-        let ctx = NodeContext::new(&bus, "lifter", args.pace, shutdown.clone()).await?;
+    if model.is_some() {
+        let ctx = node("lifter").await?;
         let mut cfg = egovox_lifter::LifterNodeConfig::new(model_config.clone(), weights.clone());
         cfg.preloaded = model.clone();
         cfg.stride_ns = (args.stride * 1e9).round() as i64;
@@ -175,7 +364,7 @@ pub async fn run_graph(
                 vec![("lift_ms_per_snippet", ms), ("snippets", s.volumes as f64)],
             ))
         }));
-        let ctx = NodeContext::new(&bus, "detector", args.pace, shutdown.clone()).await?;
+        let ctx = node("detector").await?;
         let mut cfg =
             egovox_detector::DetectorNodeConfig::new(model_config.clone(), weights.clone());
         cfg.preloaded = model.clone();
@@ -191,7 +380,7 @@ pub async fn run_graph(
                 vec![("detect_ms_per_snippet", ms)],
             ))
         }));
-        let ctx = NodeContext::new(&bus, "tracker", args.pace, shutdown.clone()).await?;
+        let ctx = node("tracker").await?;
         let cfg = egovox_tracker::TrackerNodeConfig {
             stop_on_eos: true,
             upstream: Some("detector".into()),
@@ -199,10 +388,11 @@ pub async fn run_graph(
         };
         sinks.push("tracker".to_string());
         tracker = Some(tokio::spawn(egovox_tracker::run(ctx, cfg)));
+        all.extend(["lifter".to_string(), "detector".to_string()]);
     }
     let fuser = match args.surface {
         SurfaceArg::Occupancy => {
-            let ctx = NodeContext::new(&bus, "occupancy", args.pace, shutdown.clone()).await?;
+            let ctx = node("occupancy").await?;
             let mut cfg =
                 egovox_occupancy::OccupancyNodeConfig::new(model_config.clone(), weights.clone());
             cfg.preloaded = model.clone();
@@ -218,7 +408,8 @@ pub async fn run_graph(
                     vec![("occupancy_ms_per_snippet", ms)],
                 ))
             }));
-            let ctx = NodeContext::new(&bus, "fuser", args.pace, shutdown.clone()).await?;
+            all.push("occupancy".to_string());
+            let ctx = node("fuser").await?;
             let cfg = egovox_fuser::FuserConfig {
                 source: egovox_fuser::SurfaceSource::Occupancy,
                 stop_on_eos: true,
@@ -229,7 +420,7 @@ pub async fn run_graph(
             Some(tokio::spawn(egovox_fuser::run(ctx, cfg)))
         }
         SurfaceArg::GtDepth => {
-            let ctx = NodeContext::new(&bus, "fuser", args.pace, shutdown.clone()).await?;
+            let ctx = node("fuser").await?;
             let cfg = egovox_fuser::FuserConfig {
                 source: egovox_fuser::SurfaceSource::GtDepth,
                 stop_on_eos: true,
@@ -248,22 +439,16 @@ pub async fn run_graph(
     if fuser.is_some() {
         ends.push("fuser".into());
     }
-    let record_topics = opts
-        .record_topics
-        .clone()
-        .unwrap_or_else(|| RECORDED.map(String::from).to_vec());
-    let recorded =
-        egovox_recording::TopicFilter::globs(&record_topics).context("the recorder's topics")?;
     let recorder = if args.no_record {
         None
     } else {
-        let ctx = NodeContext::new(&bus, "recorder", args.pace, shutdown.clone()).await?;
+        let ctx = node("recorder").await?;
         // The data and what the chains make of it (not the lifted volumes: tens of MB); the
         // recorder follows the ends of the chains, so their last outputs are in the file.
         let cfg = egovox_recorder::RecorderConfig {
-            out: out_file.clone(),
+            out: out_file.to_path_buf(),
             stop_on_eos: true,
-            topics: record_topics.clone(),
+            topics: record_topics,
             upstreams: ends.clone(),
             ..Default::default()
         };
@@ -271,9 +456,9 @@ pub async fn run_graph(
         Some(tokio::spawn(egovox_recorder::run(ctx, cfg)))
     };
     let evaluator = {
-        let ctx = NodeContext::new(&bus, "evaluator", args.pace, shutdown.clone()).await?;
+        let ctx = node("evaluator").await?;
         let cfg = egovox_evaluator::EvaluatorConfig {
-            out_dir: Some(out_dir.clone()),
+            out_dir: Some(out_dir.to_path_buf()),
             upstreams: ends,
             stop_on_eos: true,
             surface: egovox_metrics::SurfaceEvalConfig {
@@ -285,57 +470,76 @@ pub async fn run_graph(
         sinks.push("evaluator".to_string());
         tokio::spawn(egovox_evaluator::run(ctx, cfg))
     };
-    let live = LiveCounts::subscribe(&bus, Arc::new(egovox_bus::NodeStats::new("demo"))).await?;
+    let mut all_nodes = sinks.clone();
+    all_nodes.extend(all);
+    Ok(Nodes {
+        model_nodes,
+        tracker,
+        fuser,
+        recorder,
+        evaluator,
+        sinks,
+        all: all_nodes,
+    })
+}
 
-    // Every node must be up before the first tick: a tick relayed to a node that is still
-    // loading its model would be lost, and the chain behind it would never report progress.
-    let mut all_nodes: Vec<String> = sinks.clone();
-    if viewer.is_some() {
-        all_nodes.push("viewer".to_string());
+impl Nodes {
+    /// Waits for every node to end and collects what they returned.
+    async fn finish(self) -> anyhow::Result<Finished> {
+        let record = match self.recorder {
+            Some(r) => Some(r.await.context("recorder task")??),
+            None => None,
+        };
+        let mut node_lines = Vec::new();
+        let mut runtime = serde_json::Map::new();
+        for n in self.model_nodes {
+            let (line, values) = n.await.context("model node task")??;
+            node_lines.push(line);
+            for (k, v) in values {
+                runtime.insert(k.into(), serde_json::json!(v));
+            }
+        }
+        let scene = match self.tracker {
+            Some(t) => Some(t.await.context("tracker task")??),
+            None => None,
+        };
+        let surface = match self.fuser {
+            Some(f) => Some(f.await.context("fuser task")??),
+            None => None,
+        };
+        let eval = self.evaluator.await.context("evaluator task")??;
+        Ok(Finished {
+            record,
+            node_lines,
+            runtime,
+            scene,
+            surface,
+            eval,
+        })
     }
-    if with_model {
-        all_nodes.extend(["lifter".to_string(), "detector".to_string()]);
-    }
-    if args.surface == SurfaceArg::Occupancy {
-        all_nodes.push("occupancy".to_string());
-    }
-    bus.wait_for_nodes(&all_nodes, Duration::from_secs(60))
-        .await
-        .context("waiting for the pipeline's nodes")?;
-    let handle = ReplayHandle::default();
-    let replay_cfg = ReplayerConfig {
-        recording: recording.clone(),
-        rate: args.rate,
-        pace: args.pace,
-        looping: opts.looping,
-        end_s: opts.end_s,
-        wait_for: sinks,
-        // A lockstep stall is an error after this long without progress from the sinks. The
-        // released variants spend tens of seconds per snippet on a CPU (docs/BENCHMARKS.md), so
-        // their snippets get ten minutes; the cpu model's the replayer's default.
-        timeout_s: match model.as_deref() {
-            Some(egovox_evl::model::EvlModel::Released(_)) => 600.0,
-            _ => ReplayerConfig::default().timeout_s,
-        },
-        ..Default::default()
-    };
-    let ctx = NodeContext::new(&bus, "replayer", args.pace, shutdown.clone()).await?;
-    let replayer = tokio::spawn(egovox_replayer::run_with_handle(
-        ctx,
-        replay_cfg,
-        handle.clone(),
-    ));
+}
 
-    let started = Instant::now();
+/// Until the replayer ends: calls the monitor about every 100 ms (stopping the replay when it
+/// says so) and, for the demo, keeps the progress bar (or, off a terminal, a line a second).
+async fn follow_replay(
+    replayer: &Task<egovox_replayer::ReplaySummary>,
+    handle: &ReplayHandle,
+    bus: &Bus,
+    opts: &mut GraphOptions,
+    recording: &Path,
+    live: &LiveCounts,
+    started: Instant,
+) {
+    let demo = opts.demo;
     let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let bar = (demo && tty).then(|| progress_bar(&recording));
+    let bar = (demo && tty).then(|| progress_bar(recording));
     let mut last_line = Instant::now();
     let mut stopped = false;
     while !replayer.is_finished() {
         tokio::time::sleep(Duration::from_millis(100)).await;
         if let Some(m) = opts.monitor.as_mut()
             && !stopped
-            && m(&handle.status(), &bus)
+            && m(&handle.status(), bus)
         {
             handle.stop();
             stopped = true;
@@ -369,34 +573,28 @@ pub async fn run_graph(
             None => {}
         }
     }
-    let replay = replayer.await.context("replayer task")??;
     if let Some(bar) = &bar {
         bar.finish_and_clear();
     }
-    let record = match recorder {
-        Some(r) => Some(r.await.context("recorder task")??),
-        None => None,
-    };
-    let mut node_lines = Vec::new();
-    let mut runtime = serde_json::Map::new();
-    for n in model_nodes {
-        let (line, values) = n.await.context("model node task")??;
-        node_lines.push(line);
-        for (k, v) in values {
-            runtime.insert(k.into(), serde_json::json!(v));
-        }
-    }
-    let scene = match tracker {
-        Some(t) => Some(t.await.context("tracker task")??),
-        None => None,
-    };
-    let surface = match fuser {
-        Some(f) => Some(f.await.context("fuser task")??),
-        None => None,
-    };
-    let eval = evaluator.await.context("evaluator task")??;
-    let wall = started.elapsed().as_secs_f64();
+}
 
+/// The run's summary lines: replay, topics replayed and recorded (the recorded file read back
+/// must be complete), and the model nodes' lines.
+#[expect(
+    clippy::too_many_arguments,
+    reason = "one argument per part of the summary"
+)]
+fn print_run(
+    quiet: bool,
+    demo: bool,
+    args: &PipelineArgs,
+    recording: &Path,
+    wall: f64,
+    replay: &egovox_replayer::ReplaySummary,
+    done: &Finished,
+    recorded: &egovox_recording::TopicFilter,
+) -> anyhow::Result<()> {
+    let record = &done.record;
     say!(
         quiet,
         "egovox {} — {}",
@@ -459,9 +657,14 @@ pub async fn run_graph(
             bail!("recorded file {} is incomplete", r.path.display());
         }
     }
-    for l in &node_lines {
+    for l in &done.node_lines {
         say!(quiet, "  {l}");
     }
+    Ok(())
+}
+
+/// What the demo's status line counted: boxes per snippet, and malformed boxes messages.
+fn print_live_counts(quiet: bool, live: &LiveCounts) {
     let per_snippet = live.per_snippet();
     if !per_snippet.is_empty() {
         let shown: Vec<String> = per_snippet.iter().map(|n| n.to_string()).collect();
@@ -476,24 +679,16 @@ pub async fn run_graph(
             topics::SCENE_OBBS
         );
     }
-    if let Some(t) = &scene {
-        let path = out_dir.join("scene_obbs.csv");
-        crate::write_scene_csv(&path, &t.scene)?;
-        let mut per_class: std::collections::BTreeMap<&str, usize> = Default::default();
-        for b in &t.scene.boxes {
-            *per_class.entry(b.class_name.as_str()).or_default() += 1;
-        }
-        let classes: Vec<String> = per_class.iter().map(|(c, n)| format!("{c} {n}")).collect();
-        say!(
-            quiet,
-            "  scene (tracker): {} updates, {} detections; {} tracked boxes ({}); written to {}",
-            t.updates,
-            t.detections,
-            t.scene.boxes.len(),
-            classes.join(", "),
-            path.display()
-        );
-    }
+}
+
+/// The report of a run: the evaluator's metrics with the run's runtime section.
+fn run_report(
+    args: &PipelineArgs,
+    wall: f64,
+    replay: &egovox_replayer::ReplaySummary,
+    mut runtime: serde_json::Map<String, serde_json::Value>,
+    eval: &egovox_evaluator::EvaluatorSummary,
+) -> serde_json::Value {
     runtime.insert("wall_s".into(), serde_json::json!(wall));
     runtime.insert("recording_s".into(), serde_json::json!(replay.recording_s));
     runtime.insert(
@@ -518,71 +713,36 @@ pub async fn run_graph(
     // Which snippet-level GT rule the evaluator applied (the recording decides).
     report["detection"]["snippet_ground_truth"] =
         eval.report["detection"]["snippet_ground_truth"].clone();
-    let files =
-        egovox_evaluator::write_report(&out_dir, &report, &eval.snippet_metrics, &eval.surface)?;
-    if !quiet {
-        print_metrics(&report);
-    }
+    report
+}
+
+/// Writes the fused mesh to `out_dir/mesh.ply` and says what the fuser did.
+fn write_surface(
+    quiet: bool,
+    args: &PipelineArgs,
+    f: &egovox_fuser::FuserSummary,
+    out_dir: &Path,
+) -> anyhow::Result<()> {
+    let path = out_dir.join("mesh.ply");
+    f.mesh
+        .write_ply(&path, egovox_scene::PlyFormat::Binary)
+        .with_context(|| format!("cannot write {}", path.display()))?;
     say!(
         quiet,
-        "  report: {}",
-        files
-            .iter()
-            .map(|f| f.display().to_string())
-            .collect::<Vec<_>>()
-            .join(", ")
+        "  surface ({}): {} inputs fused, {} rejected; mesh {} vertices, {} triangles, {:.1} m^2; grid {:.1} MB; written to {}",
+        match args.surface {
+            SurfaceArg::Occupancy => "occupancy fusion",
+            _ => "GT-depth TSDF",
+        },
+        f.fused,
+        f.rejected,
+        f.mesh.vertices.len(),
+        f.mesh.triangles.len(),
+        f.mesh.area(),
+        f.grid_bytes as f64 / 1e6,
+        path.display()
     );
-    if let Some(f) = &surface {
-        let path = out_dir.join("mesh.ply");
-        f.mesh
-            .write_ply(&path, egovox_scene::PlyFormat::Binary)
-            .with_context(|| format!("cannot write {}", path.display()))?;
-        say!(
-            quiet,
-            "  surface ({}): {} inputs fused, {} rejected; mesh {} vertices, {} triangles, {:.1} m^2; grid {:.1} MB; written to {}",
-            match args.surface {
-                SurfaceArg::Occupancy => "occupancy fusion",
-                _ => "GT-depth TSDF",
-            },
-            f.fused,
-            f.rejected,
-            f.mesh.vertices.len(),
-            f.mesh.triangles.len(),
-            f.mesh.area(),
-            f.grid_bytes as f64 / 1e6,
-            path.display()
-        );
-    }
-    if args.foxglove {
-        let path = out_dir.join("foxglove.mcap");
-        let s = egovox_viz::export_foxglove(&out_file, &path)
-            .with_context(|| format!("exporting {} for Foxglove", out_file.display()))?;
-        if !quiet {
-            crate::import_cmd::print_foxglove_export(&s);
-        }
-    }
-    if let Some(v) = viewer {
-        say!(
-            quiet,
-            "viewer: the run is over; still serving its scene until Ctrl-C"
-        );
-        shutdown.cancelled().await;
-        let s = v.await.context("viewer task")??;
-        say!(
-            quiet,
-            "viewer: {} inputs, {} rejected; {} Foxglove clients, {} messages sent, {} dropped; {} web requests",
-            s.applied,
-            s.rejected,
-            s.clients_served,
-            s.messages_sent,
-            s.client_drops,
-            s.http_requests
-        );
-    }
-    if let Err(e) = bus.session().close().await {
-        tracing::debug!(error = %e, "session close");
-    }
-    Ok(report)
+    Ok(())
 }
 
 fn progress_bar(recording: &Path) -> indicatif::ProgressBar {
