@@ -64,124 +64,61 @@ pub fn import_ase(
     options.validate()?;
     source_dir(src)?;
     let mut diag = Diagnostics::new(options.strict);
+    let (scene, plan) = read_scene(src, options, &mut diag)?;
+    let id = options.recording_id_for(src, ImportKind::Ase);
+    let mut sink = Sink::create(out, options.writer.clone(), &id, "ase", src)?;
+    write_scene(scene, plan, src, options, &mut sink, &mut diag)?;
+    let summary = sink.finish()?;
+    Ok(ImportReport::new(diag, "ase", src, out, summary))
+}
+
+/// What the write pass needs of a scene folder, read before anything is written.
+struct AseScene {
+    traj: Trajectory,
+    cals: HashMap<&'static str, CameraCalibration>,
+    cloud: Option<PointCloud>,
+    obs: Vec<points::Observation>,
+    /// Camera serial of each observation's camera index.
+    serials: Vec<String>,
+    /// The GT box sets, by [`Item::Boxes`] index.
+    box_sets: Vec<Vec<v1::OrientedBox>>,
+    mesh: PathBuf,
+}
+
+/// Reads a scene folder's trajectory, cameras, points and GT, and plans every message in
+/// time order (nothing is written yet; images are read when written).
+fn read_scene(
+    src: &Path,
+    options: &ImportOptions,
+    diag: &mut Diagnostics,
+) -> Result<(AseScene, Plan<Item>), FormatError> {
     let traj_path = src.join("trajectory.csv");
     if !traj_path.is_file() {
         return Err(FormatError::MissingFile {
             path: traj_path,
             what: "the ASE trajectory (frame i = row i)".into(),
-        }
-        .into());
+        });
     }
-    let traj = read_mps_trajectory(&traj_path, &mut diag)?;
+    let traj = read_mps_trajectory(&traj_path, diag)?;
     let n_rows = traj.samples.last().map_or(0, |s| s.row + 1);
     let mut by_row: Vec<Option<usize>> = vec![None; n_rows as usize];
     for (i, s) in traj.samples.iter().enumerate() {
         by_row[s.row as usize] = Some(i);
     }
-    let start_ns = traj.samples[0].t_ns;
-
-    // Calibrations and the folders of each stream.
-    let cal_path = src.join("calibration.json");
-    let mut cals: HashMap<&'static str, CameraCalibration> = HashMap::new();
-    let mut folders: HashMap<&'static str, [Option<String>; 3]> = HashMap::new();
-    if cal_path.is_file() {
-        for e in read_calibration_json(&cal_path, &mut diag)? {
-            cals.insert(e.stream, e.calibration);
-            folders.insert(
-                e.stream,
-                [e.image_folder, e.depth_folder, e.instance_folder],
-            );
-        }
-    }
-    if !cals.contains_key("rgb") {
-        cals.insert("rgb", ase_rgb_calibration());
-        diag.note(
-            "RGB calibration: the ASE RGB calibration (704x704, REFERENCE.md section 2), rescaled to the image size",
-        );
-    }
-    let named = |stream: &str, k: usize, default: Option<PathBuf>| -> Option<PathBuf> {
-        folders
-            .get(stream)
-            .and_then(|f| f[k].as_ref())
-            .map(|f| src.join(f))
-            .filter(|d| d.is_dir())
-            .or(default.filter(|d| d.is_dir()))
-    };
-
+    let (cals, folders) = read_cameras(src, diag)?;
     let mut plan: Plan<Item> = Plan::new();
-    let mut streams: Vec<(&'static str, PathBuf, Option<PathBuf>)> = Vec::new();
-    let mut used_dirs: Vec<PathBuf> = Vec::new();
-    let Some(rgb_dir) = named("rgb", 0, Some(src.join("rgb"))) else {
-        return Err(FormatError::MissingFile {
-            path: src.join("rgb"),
-            what: "the RGB frames folder (rgb/vignette%07d.jpg)".into(),
-        }
-        .into());
-    };
-    streams.push(("rgb", rgb_dir, named("rgb", 1, Some(src.join("depth")))));
-    for s in ["slam-left", "slam-right"] {
-        let Some(dir) = named(s, 0, find_slam_dir(src, s)) else {
-            continue;
-        };
-        if !cals.contains_key(s) {
-            diag.warn(
-                Location::file(&dir),
-                format!(
-                    "no calibration for `{s}` in calibration.json; its frames are not imported"
-                ),
-            )?;
-            let n = list_indexed(&dir, &mut diag, &["jpg", "jpeg", "png"])?.len() as u64;
-            diag.input(&dir).rows += n;
-            diag.skipped(&dir, "no calibration", n);
-            used_dirs.push(dir);
-            continue;
-        }
-        let depth = named(s, 1, find_slam_depth_dir(src, s));
-        streams.push((s, dir, depth));
-    }
-    for (stream, dir, depth) in &streams {
-        let frames = list_indexed(dir, &mut diag, &["jpg", "jpeg", "png"])?;
-        plan_files(
-            &frames, dir, stream, None, &by_row, &traj, &mut plan, &mut diag,
-        )?;
-        used_dirs.push(dir.clone());
-        if let Some(d) = depth {
-            let files = list_indexed(d, &mut diag, &["png"])?;
-            plan_files(
-                &files,
-                d,
-                stream,
-                Some(options),
-                &by_row,
-                &traj,
-                &mut plan,
-                &mut diag,
-            )?;
-            used_dirs.push(d.clone());
-        }
-    }
-    for s in ["rgb", "slam-left", "slam-right"] {
-        let default = match s {
-            "rgb" => Some(src.join("instances")),
-            other => Some(src.join(format!("{}_instances", other.replace('-', "_")))),
-        };
-        if let Some(inst) = named(s, 2, default) {
-            let n = list_indexed(&inst, &mut diag, &["png"])?.len() as u64;
-            diag.input(&inst).rows += n;
-            diag.skipped(&inst, "not imported (no segmentation topic)", n);
-            used_dirs.push(inst);
-        }
-    }
+    plan_images(
+        src, options, &traj, &by_row, &cals, &folders, &mut plan, diag,
+    )?;
     let classes_path = src.join("object_instances_to_classes.json");
     let instance_classes = if classes_path.is_file() {
-        read_instance_classes(&classes_path, &mut diag)?
+        read_instance_classes(&classes_path, diag)?
     } else {
         BTreeMap::new()
     };
-    note_unused(src, &used_dirs, &mut diag)?;
-
+    let start_ns = traj.samples[0].t_ns;
     // Points.
-    let (cloud, obs, serials) = read_points(src, &mut diag)?;
+    let (cloud, obs, serials) = read_points(src, diag)?;
     if let Some(cloud) = &cloud {
         if obs.is_empty() {
             plan.push(start_ns, prio::POINTS, Item::GlobalPoints);
@@ -201,7 +138,7 @@ pub fn import_ase(
     let obb_csv = src.join("gt_scene_obbs.csv");
     let lang = src.join("ase_scene_language.txt");
     if obb_csv.is_file() {
-        for (t, boxes) in group_by_time(read_obb_csv_with(&obb_csv, &mut diag)?) {
+        for (t, boxes) in group_by_time(read_obb_csv_with(&obb_csv, diag)?) {
             let t = if t < start_ns {
                 diag.note(format!(
                     "gt_scene_obbs.csv boxes stamped {t} ns (before the first frame) are published at the first frame"
@@ -217,11 +154,11 @@ pub fn import_ase(
             diag.note("GT boxes from gt_scene_obbs.csv; ase_scene_language.txt not used for boxes");
         }
     } else if lang.is_file() {
-        let boxes = scene_language_boxes(&lang, &instance_classes, &mut diag)?;
+        let boxes = scene_language_boxes(&lang, &instance_classes, diag)?;
         plan.push(start_ns, prio::SCENE, Item::Boxes(box_sets.len()));
         box_sets.push(boxes);
     }
-    for (t, ids) in read_visibility(src, &traj, &by_row, &mut diag)? {
+    for (t, ids) in read_visibility(src, &traj, &by_row, diag)? {
         plan.push(t, prio::SCENE, Item::Visible(ids));
     }
     let mesh = src.join("gt_mesh.ply");
@@ -229,9 +166,148 @@ pub fn import_ase(
         plan.push(start_ns, prio::SCENE, Item::Mesh);
     }
 
-    // Write.
-    let id = options.recording_id_for(src, ImportKind::Ase);
-    let mut sink = Sink::create(out, options.writer.clone(), &id, "ase", src)?;
+    let scene = AseScene {
+        traj,
+        cals,
+        cloud,
+        obs,
+        serials,
+        box_sets,
+        mesh,
+    };
+    Ok((scene, plan))
+}
+
+/// Image, depth and instance folders named in calibration.json, by stream: `[image, depth,
+/// instances]`.
+type StreamFolders = HashMap<&'static str, [Option<String>; 3]>;
+
+/// The calibration of every stream in `calibration.json` (the ASE RGB calibration when it has
+/// none for RGB) and the folders it names.
+fn read_cameras(
+    src: &Path,
+    diag: &mut Diagnostics,
+) -> Result<(HashMap<&'static str, CameraCalibration>, StreamFolders), FormatError> {
+    let cal_path = src.join("calibration.json");
+    let mut cals: HashMap<&'static str, CameraCalibration> = HashMap::new();
+    let mut folders: StreamFolders = HashMap::new();
+    if cal_path.is_file() {
+        for e in read_calibration_json(&cal_path, diag)? {
+            cals.insert(e.stream, e.calibration);
+            folders.insert(
+                e.stream,
+                [e.image_folder, e.depth_folder, e.instance_folder],
+            );
+        }
+    }
+    if !cals.contains_key("rgb") {
+        cals.insert("rgb", ase_rgb_calibration());
+        diag.note(
+            "RGB calibration: the ASE RGB calibration (704x704, REFERENCE.md section 2), rescaled to the image size",
+        );
+    }
+    Ok((cals, folders))
+}
+
+/// Plans the frames of every stream (images and GT depth), and counts the files not imported
+/// (streams without calibration, instance masks, folders nobody reads).
+#[expect(
+    clippy::too_many_arguments,
+    reason = "the scene's parts the plan draws on"
+)]
+fn plan_images(
+    src: &Path,
+    options: &ImportOptions,
+    traj: &Trajectory,
+    by_row: &[Option<usize>],
+    cals: &HashMap<&'static str, CameraCalibration>,
+    folders: &StreamFolders,
+    plan: &mut Plan<Item>,
+    diag: &mut Diagnostics,
+) -> Result<(), FormatError> {
+    let named = |stream: &str, k: usize, default: Option<PathBuf>| -> Option<PathBuf> {
+        folders
+            .get(stream)
+            .and_then(|f| f[k].as_ref())
+            .map(|f| src.join(f))
+            .filter(|d| d.is_dir())
+            .or(default.filter(|d| d.is_dir()))
+    };
+
+    let mut streams: Vec<(&'static str, PathBuf, Option<PathBuf>)> = Vec::new();
+    let mut used_dirs: Vec<PathBuf> = Vec::new();
+    let Some(rgb_dir) = named("rgb", 0, Some(src.join("rgb"))) else {
+        return Err(FormatError::MissingFile {
+            path: src.join("rgb"),
+            what: "the RGB frames folder (rgb/vignette%07d.jpg)".into(),
+        });
+    };
+    streams.push(("rgb", rgb_dir, named("rgb", 1, Some(src.join("depth")))));
+    for s in ["slam-left", "slam-right"] {
+        let Some(dir) = named(s, 0, find_slam_dir(src, s)) else {
+            continue;
+        };
+        if !cals.contains_key(s) {
+            diag.warn(
+                Location::file(&dir),
+                format!(
+                    "no calibration for `{s}` in calibration.json; its frames are not imported"
+                ),
+            )?;
+            let n = list_indexed(&dir, diag, &["jpg", "jpeg", "png"])?.len() as u64;
+            diag.input(&dir).rows += n;
+            diag.skipped(&dir, "no calibration", n);
+            used_dirs.push(dir);
+            continue;
+        }
+        let depth = named(s, 1, find_slam_depth_dir(src, s));
+        streams.push((s, dir, depth));
+    }
+    for (stream, dir, depth) in &streams {
+        let frames = list_indexed(dir, diag, &["jpg", "jpeg", "png"])?;
+        plan_files(&frames, dir, stream, None, by_row, traj, plan, diag)?;
+        used_dirs.push(dir.clone());
+        if let Some(d) = depth {
+            let files = list_indexed(d, diag, &["png"])?;
+            plan_files(&files, d, stream, Some(options), by_row, traj, plan, diag)?;
+            used_dirs.push(d.clone());
+        }
+    }
+    for s in ["rgb", "slam-left", "slam-right"] {
+        let default = match s {
+            "rgb" => Some(src.join("instances")),
+            other => Some(src.join(format!("{}_instances", other.replace('-', "_")))),
+        };
+        if let Some(inst) = named(s, 2, default) {
+            let n = list_indexed(&inst, diag, &["png"])?.len() as u64;
+            diag.input(&inst).rows += n;
+            diag.skipped(&inst, "not imported (no segmentation topic)", n);
+            used_dirs.push(inst);
+        }
+    }
+    note_unused(src, &used_dirs, diag)?;
+
+    Ok(())
+}
+
+/// Writes the planned messages in time order.
+fn write_scene(
+    mut scene: AseScene,
+    plan: Plan<Item>,
+    src: &Path,
+    options: &ImportOptions,
+    sink: &mut Sink,
+    diag: &mut Diagnostics,
+) -> Result<(), ImportError> {
+    let AseScene {
+        traj,
+        cals,
+        cloud,
+        obs,
+        serials,
+        box_sets,
+        mesh,
+    } = &mut scene;
     let serial_streams: HashMap<String, &'static str> = cals
         .iter()
         .filter(|(_, c)| !c.serial.is_empty())
@@ -320,7 +396,7 @@ pub fn import_ase(
                     centre,
                     header,
                 );
-                account_points(src, &mut diag, st);
+                account_points(src, diag, st);
                 sink.write(topics::POINTS, t, &msg)?;
             }
             Item::GlobalPoints => {
@@ -346,7 +422,7 @@ pub fn import_ase(
                 sink.write(topics::GT_VISIBLE, t, &msg)?;
             }
             Item::Mesh => {
-                let mut msg = crate::read_gt_mesh(&mesh, &mut diag)?;
+                let mut msg = crate::read_gt_mesh(mesh, diag)?;
                 msg.header = sink.header(topics::GT_MESH, t);
                 sink.write(topics::GT_MESH, t, &msg)?;
             }
@@ -357,8 +433,7 @@ pub fn import_ase(
             "{unknown_serials} point observation groups have no single known camera (serial not in calibration.json, or several cameras): camera centre = device origin, stream empty, no pixel coordinates"
         ));
     }
-    let summary = sink.finish()?;
-    Ok(ImportReport::new(diag, "ase", src, out, summary))
+    Ok(())
 }
 
 /// Adds the per-frame point statistics to the observations file's summary.
