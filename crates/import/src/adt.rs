@@ -394,128 +394,8 @@ pub(crate) fn read_adt_boxes(
         HashMap::new()
     };
 
-    // 3D boxes in object coordinates.
-    let mut boxes: Timed<[f64; 6]> = HashMap::new();
-    let mut r = CsvReader::open(&box_path)?;
-    let c_uid = r.column("object_uid")?;
-    let c_t = r.column("timestamp[ns]")?;
-    let c_ext: Vec<usize> = [
-        "p_local_obj_xmin[m]",
-        "p_local_obj_xmax[m]",
-        "p_local_obj_ymin[m]",
-        "p_local_obj_ymax[m]",
-        "p_local_obj_zmin[m]",
-        "p_local_obj_zmax[m]",
-    ]
-    .iter()
-    .map(|c| r.column(c))
-    .collect::<Result<_, _>>()?;
-    let mut box_rows = 0;
-    'rows: while r.next_row()? {
-        box_rows += 1;
-        let uid = r.u64(c_uid)?;
-        let t = r.i64(c_t)?;
-        let mut e = [0f64; 6];
-        for (k, &c) in c_ext.iter().enumerate() {
-            e[k] = r.f64(c)?;
-            if !e[k].is_finite() {
-                diag.skip_row(
-                    r.at(c),
-                    "non-finite value",
-                    format!("`{}` is not finite; box skipped", r.str(c)),
-                )?;
-                continue 'rows;
-            }
-        }
-        if e[1] < e[0] || e[3] < e[2] || e[5] < e[4] {
-            diag.skip_row(
-                r.here(),
-                "max < min",
-                format!("object {uid}: a maximum is below its minimum; box skipped"),
-            )?;
-            continue;
-        }
-        // Finite bounds can still be too far apart for an f64 size or centre.
-        if (0..3).any(|k| {
-            !(e[2 * k + 1] - e[2 * k]).is_finite() || !(e[2 * k + 1] + e[2 * k]).is_finite()
-        }) {
-            diag.skip_row(
-                r.here(),
-                "box too large",
-                format!("object {uid}: its size or centre overflows; box skipped"),
-            )?;
-            continue;
-        }
-        let rows = boxes.entry(uid).or_default();
-        if rows.iter().any(|(ts, _)| *ts == t) {
-            diag.skip_row(
-                r.at(c_t),
-                "duplicate timestamp",
-                format!("object {uid} has two boxes at {t}; the later is skipped"),
-            )?;
-            continue;
-        }
-        rows.push((t, e));
-    }
-    diag.input(&box_path).rows += box_rows;
-
-    // Object poses in ADT's Y-up world (quaternion w first).
-    let mut poses: Timed<Se3> = HashMap::new();
-    let mut r = CsvReader::open(&pose_path)?;
-    let c_uid = r.column("object_uid")?;
-    let c_t = r.column("timestamp[ns]")?;
-    let c_p: Vec<usize> = [
-        "t_wo_x[m]",
-        "t_wo_y[m]",
-        "t_wo_z[m]",
-        "q_wo_w",
-        "q_wo_x",
-        "q_wo_y",
-        "q_wo_z",
-    ]
-    .iter()
-    .map(|c| r.column(c))
-    .collect::<Result<_, _>>()?;
-    let mut pose_rows = 0;
-    'rows: while r.next_row()? {
-        pose_rows += 1;
-        let uid = r.u64(c_uid)?;
-        let t = r.i64(c_t)?;
-        let mut v = [0f64; 7];
-        for (k, &c) in c_p.iter().enumerate() {
-            v[k] = r.f64(c)?;
-            if !v[k].is_finite() {
-                diag.skip_row(
-                    r.at(c),
-                    "non-finite value",
-                    format!("`{}` is not finite; pose skipped", r.str(c)),
-                )?;
-                continue 'rows;
-            }
-        }
-        let pose = match se3_from_wxyz_t(v[3], v[4], v[5], v[6], [v[0], v[1], v[2]]) {
-            Ok(p) => p,
-            Err(e) => {
-                diag.skip_row(
-                    r.at(c_p[3]),
-                    "invalid quaternion",
-                    format!("object {uid}: {e}; pose skipped"),
-                )?;
-                continue;
-            }
-        };
-        let rows = poses.entry(uid).or_default();
-        if rows.iter().any(|(ts, _)| *ts == t) {
-            diag.skip_row(
-                r.at(c_t),
-                "duplicate timestamp",
-                format!("object {uid} has two poses at {t}; the later is skipped"),
-            )?;
-            continue;
-        }
-        rows.push((t, pose));
-    }
-    diag.input(&pose_path).rows += pose_rows;
+    let boxes = read_box_extents(&box_path, diag)?;
+    let poses = read_object_poses(&pose_path, diag)?;
 
     // Which objects get boxes.
     let mut uids: Vec<u64> = poses
@@ -625,6 +505,140 @@ pub(crate) fn read_adt_boxes(
         )?;
     }
     Ok(out)
+}
+
+/// `3d_bounding_box.csv`: each object's box in its own coordinates
+/// (`[xmin, xmax, ymin, ymax, zmin, zmax]`, m) by time; bad rows skipped and counted.
+fn read_box_extents(
+    box_path: &Path,
+    diag: &mut Diagnostics,
+) -> Result<Timed<[f64; 6]>, FormatError> {
+    let mut boxes: Timed<[f64; 6]> = HashMap::new();
+    let mut r = CsvReader::open(box_path)?;
+    let c_uid = r.column("object_uid")?;
+    let c_t = r.column("timestamp[ns]")?;
+    let c_ext: Vec<usize> = [
+        "p_local_obj_xmin[m]",
+        "p_local_obj_xmax[m]",
+        "p_local_obj_ymin[m]",
+        "p_local_obj_ymax[m]",
+        "p_local_obj_zmin[m]",
+        "p_local_obj_zmax[m]",
+    ]
+    .iter()
+    .map(|c| r.column(c))
+    .collect::<Result<_, _>>()?;
+    let mut box_rows = 0;
+    'rows: while r.next_row()? {
+        box_rows += 1;
+        let uid = r.u64(c_uid)?;
+        let t = r.i64(c_t)?;
+        let mut e = [0f64; 6];
+        for (k, &c) in c_ext.iter().enumerate() {
+            e[k] = r.f64(c)?;
+            if !e[k].is_finite() {
+                diag.skip_row(
+                    r.at(c),
+                    "non-finite value",
+                    format!("`{}` is not finite; box skipped", r.str(c)),
+                )?;
+                continue 'rows;
+            }
+        }
+        if e[1] < e[0] || e[3] < e[2] || e[5] < e[4] {
+            diag.skip_row(
+                r.here(),
+                "max < min",
+                format!("object {uid}: a maximum is below its minimum; box skipped"),
+            )?;
+            continue;
+        }
+        // Finite bounds can still be too far apart for an f64 size or centre.
+        if (0..3).any(|k| {
+            !(e[2 * k + 1] - e[2 * k]).is_finite() || !(e[2 * k + 1] + e[2 * k]).is_finite()
+        }) {
+            diag.skip_row(
+                r.here(),
+                "box too large",
+                format!("object {uid}: its size or centre overflows; box skipped"),
+            )?;
+            continue;
+        }
+        let rows = boxes.entry(uid).or_default();
+        if rows.iter().any(|(ts, _)| *ts == t) {
+            diag.skip_row(
+                r.at(c_t),
+                "duplicate timestamp",
+                format!("object {uid} has two boxes at {t}; the later is skipped"),
+            )?;
+            continue;
+        }
+        rows.push((t, e));
+    }
+    diag.input(box_path).rows += box_rows;
+    Ok(boxes)
+}
+
+/// `scene_objects.csv`: each object's `T_world_object` in ADT's Y-up world (quaternion w
+/// first) by time; bad rows skipped and counted.
+fn read_object_poses(pose_path: &Path, diag: &mut Diagnostics) -> Result<Timed<Se3>, FormatError> {
+    let mut poses: Timed<Se3> = HashMap::new();
+    let mut r = CsvReader::open(pose_path)?;
+    let c_uid = r.column("object_uid")?;
+    let c_t = r.column("timestamp[ns]")?;
+    let c_p: Vec<usize> = [
+        "t_wo_x[m]",
+        "t_wo_y[m]",
+        "t_wo_z[m]",
+        "q_wo_w",
+        "q_wo_x",
+        "q_wo_y",
+        "q_wo_z",
+    ]
+    .iter()
+    .map(|c| r.column(c))
+    .collect::<Result<_, _>>()?;
+    let mut pose_rows = 0;
+    'rows: while r.next_row()? {
+        pose_rows += 1;
+        let uid = r.u64(c_uid)?;
+        let t = r.i64(c_t)?;
+        let mut v = [0f64; 7];
+        for (k, &c) in c_p.iter().enumerate() {
+            v[k] = r.f64(c)?;
+            if !v[k].is_finite() {
+                diag.skip_row(
+                    r.at(c),
+                    "non-finite value",
+                    format!("`{}` is not finite; pose skipped", r.str(c)),
+                )?;
+                continue 'rows;
+            }
+        }
+        let pose = match se3_from_wxyz_t(v[3], v[4], v[5], v[6], [v[0], v[1], v[2]]) {
+            Ok(p) => p,
+            Err(e) => {
+                diag.skip_row(
+                    r.at(c_p[3]),
+                    "invalid quaternion",
+                    format!("object {uid}: {e}; pose skipped"),
+                )?;
+                continue;
+            }
+        };
+        let rows = poses.entry(uid).or_default();
+        if rows.iter().any(|(ts, _)| *ts == t) {
+            diag.skip_row(
+                r.at(c_t),
+                "duplicate timestamp",
+                format!("object {uid} has two poses at {t}; the later is skipped"),
+            )?;
+            continue;
+        }
+        rows.push((t, pose));
+    }
+    diag.input(pose_path).rows += pose_rows;
+    Ok(poses)
 }
 
 fn read_instances(
