@@ -261,7 +261,6 @@ impl<E: Send + 'static> Inbox<E> {
         let key = self.ctx.bus().key(pattern);
         let shared = self.shared.clone();
         let stats = self.ctx.stats().clone();
-        let node = self.ctx.name().to_string();
         let bus = self.ctx.bus().clone();
         self.per_sub_push();
         let session = bus.session().clone();
@@ -271,15 +270,13 @@ impl<E: Send + 'static> Inbox<E> {
                 let topic = bus.suffix(sample.key_expr().as_str());
                 let payload = sample.payload().to_bytes();
                 stats.count(topic, Event::Received, payload.len());
-                let meta = sample.attachment().and_then(|a| Meta::decode(&a.to_bytes())).map(|m| m.log_time_ns);
+                let meta = sample
+                    .attachment()
+                    .and_then(|a| Meta::decode(&a.to_bytes()))
+                    .map(|m| m.log_time_ns);
                 match decode(topic, meta, &payload) {
                     Ok(item) => shared.push(sub, item, queue, &stats, topic),
-                    Err(error) => {
-                        stats.count(topic, Event::DecodeError, 0);
-                        if let Some(suppressed) = stats.should_warn(&format!("decode:{topic}")) {
-                            tracing::warn!(node = %node, topic, bytes = payload.len(), suppressed, %error, "malformed payload dropped");
-                        }
-                    }
+                    Err(error) => stats.decode_failed(topic, payload.len(), &error),
                 }
             })
             .await

@@ -290,6 +290,15 @@ impl NodeStats {
         ]
     }
 
+    /// A payload on `topic` that did not decode: counted as a decode error, with a warning at
+    /// most once a second per topic (naming the node, the size and the error).
+    pub fn decode_failed(&self, topic: &str, bytes: usize, error: &dyn std::fmt::Display) {
+        self.count(topic, Event::DecodeError, 0);
+        if let Some(suppressed) = self.should_warn(&format!("decode:{topic}")) {
+            tracing::warn!(node = %self.node(), topic, bytes, suppressed, %error, "malformed payload dropped");
+        }
+    }
+
     /// Returns true at most once a second per `key`, with how many calls were suppressed since.
     /// Used to rate-limit warnings about bad input so a flood cannot drown the log.
     pub fn should_warn(&self, key: &str) -> Option<u64> {

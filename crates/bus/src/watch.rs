@@ -35,20 +35,11 @@ impl Bus {
                 stats.count(topic, Event::Received, payload.len());
                 match M::decode(payload.as_ref()) {
                     Ok(m) => on_message(topic, m),
-                    Err(error) => {
-                        stats.count(topic, Event::DecodeError, 0);
-                        if let Some(suppressed) = stats.should_warn(&format!("decode:{topic}")) {
-                            tracing::warn!(
-                                node = %stats.node(),
-                                topic,
-                                bytes = payload.len(),
-                                suppressed,
-                                %error,
-                                "malformed {} payload dropped",
-                                M::FULL_NAME
-                            );
-                        }
-                    }
+                    Err(error) => stats.decode_failed(
+                        topic,
+                        payload.len(),
+                        &format!("{}: {error}", M::FULL_NAME),
+                    ),
                 }
             })
             .await

@@ -110,17 +110,11 @@ mod tests {
         (0..n).map(|i| t0 + 10.0 * i as f64).collect()
     }
 
-    /// A deterministic pseudo-random sequence in [-1, 1] (no RNG crate needed for a test).
+    /// A seeded pseudo-random sequence in [-1, 1] (the workspace's RNG).
     fn jitter(n: usize) -> Vec<f64> {
-        let mut x: u64 = 0x9e37_79b9_7f4a_7c15;
-        (0..n)
-            .map(|_| {
-                x ^= x << 13;
-                x ^= x >> 7;
-                x ^= x << 17;
-                (x >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-            })
-            .collect()
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        (0..n).map(|_| rng.random_range(-1.0..=1.0)).collect()
     }
 
     #[test]

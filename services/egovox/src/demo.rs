@@ -261,16 +261,7 @@ pub async fn run_graph(
         );
         shutdown.cancelled().await;
         let s = v.await.context("viewer task")??;
-        say!(
-            quiet,
-            "viewer: {} inputs, {} rejected; {} Foxglove clients, {} messages sent, {} dropped; {} web requests",
-            s.applied,
-            s.rejected,
-            s.clients_served,
-            s.messages_sent,
-            s.client_drops,
-            s.http_requests
-        );
+        say!(quiet, "{s}");
     }
     if let Err(e) = bus.session().close().await {
         tracing::debug!(error = %e, "session close");

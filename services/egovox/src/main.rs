@@ -388,15 +388,7 @@ async fn run_node(node: NodeCommand) -> anyhow::Result<()> {
             let s = egovox_viewer::run(ctx, cfg, listeners)
                 .await
                 .context("viewer failed")?;
-            eprintln!(
-                "viewer: {} inputs, {} rejected; {} Foxglove clients, {} messages sent, {} dropped; {} web requests",
-                s.applied,
-                s.rejected,
-                s.clients_served,
-                s.messages_sent,
-                s.client_drops,
-                s.http_requests
-            );
+            eprintln!("{s}");
             close(bus).await;
         }
         NodeCommand::Recorder(a) => {

@@ -126,6 +126,22 @@ pub struct ViewerSummary {
     pub tracks: usize,
 }
 
+impl std::fmt::Display for ViewerSummary {
+    /// The one-line summary the commands print when the viewer stops.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "viewer: {} inputs, {} rejected; {} Foxglove clients, {} messages sent, {} dropped; {} web requests",
+            self.applied,
+            self.rejected,
+            self.clients_served,
+            self.messages_sent,
+            self.client_drops,
+            self.http_requests
+        )
+    }
+}
+
 /// Every input is a latest-wins queue, deep enough for bursts, so the viewer never holds up a
 /// publisher (in lockstep too: it is not one of the replay's sinks).
 async fn subscribe_all(inbox: &mut egovox_bus::Inbox<ViewInput>) -> anyhow::Result<()> {
