@@ -31,7 +31,10 @@ pub use detection::{
 };
 pub use error::MetricsError;
 pub use io::{BoxRecord, PairedGroups, Taxonomy, pair_by_time, read_obb_boxes, read_ply_mesh};
-pub use report::{ClassSummary, DetectionSummary, surface_json, surface_table};
+pub use report::{
+    ClassSummary, DetectionReport, DetectionSummary, Report, Runtime, SnippetGroundTruth,
+    surface_json, surface_table,
+};
 pub use surface::{
     DEFAULT_SURFACE_SAMPLES, SurfaceDistance, SurfaceEvalConfig, SurfaceEvaluation, SurfaceMetrics,
     TriMesh, distances_to_surface, efm3d_distances, evaluate_surface, points_to_surface,

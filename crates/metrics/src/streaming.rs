@@ -15,8 +15,8 @@ use egovox_geom::VoxelGridSpec;
 
 use crate::{
     Detection, DetectionEvalConfig, DetectionMetrics, EvalGroup, GroundTruth, MatchPool,
-    MetricsError, SurfaceEvalConfig, SurfaceEvaluation, TriMesh, evaluate_sequence,
-    evaluate_surface, match_group,
+    MetricsError, SnippetGroundTruth, SurfaceEvalConfig, SurfaceEvaluation, TriMesh,
+    evaluate_sequence, evaluate_surface, match_group,
 };
 
 /// The GT boxes whose centre lies inside `grid` (the snippet's view).
@@ -168,11 +168,11 @@ impl StreamingEvaluation {
     }
 
     /// Which snippet-level GT rule applies (for the report).
-    pub fn snippet_rule(&self) -> &'static str {
+    pub fn snippet_rule(&self) -> SnippetGroundTruth {
         if self.visible.is_empty() {
-            "in_grid"
+            SnippetGroundTruth::InGrid
         } else {
-            "visible"
+            SnippetGroundTruth::Visible
         }
     }
 
@@ -364,10 +364,10 @@ mod tests {
         st.set_gt(gt(&[0.0, 1.0]), vec![7, 8]);
         let all = st.snippet_ground_truth(&gt(&[0.0, 1.0]), &grid(), W);
         assert_eq!(all.len(), 2, "no visibility yet: every box in the grid");
-        assert_eq!(st.snippet_rule(), "in_grid");
+        assert_eq!(st.snippet_rule(), SnippetGroundTruth::InGrid);
         st.set_visible(100, vec![7]);
         st.set_visible(2000, vec![8, 8]);
-        assert_eq!(st.snippet_rule(), "visible");
+        assert_eq!(st.snippet_rule(), SnippetGroundTruth::Visible);
         let seen = st.snippet_ground_truth(&gt(&[0.0, 1.0]), &grid(), W);
         assert_eq!(seen, gt(&[0.0]));
         let later = st.snippet_ground_truth(&gt(&[0.0, 1.0]), &grid(), (1000, 2000));

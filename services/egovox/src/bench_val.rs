@@ -13,7 +13,10 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
-use egovox_metrics::{SurfaceEvalConfig, TriangleBvh, points_to_surface, read_ply_mesh};
+use egovox_metrics::{
+    DetectionSummary, Report, SurfaceEvalConfig, SurfaceMetrics, TriangleBvh, points_to_surface,
+    read_ply_mesh,
+};
 use nalgebra::Point3;
 
 use crate::cli::{BusArgs, ModelArgs, PipelineArgs, SurfaceArg};
@@ -125,19 +128,28 @@ fn points_surface(scene: &Path) -> anyhow::Result<(f64, f64)> {
         .with_context(|| format!("{}: no semi-dense points", scene.display()))
 }
 
-/// Mean of the finite values of `key` in `reports[..][path]`.
-fn mean_of(reports: &[serde_json::Value], path: &[&str]) -> Option<f64> {
-    let vals: Vec<f64> = reports
-        .iter()
-        .filter_map(|r| {
-            let mut v = r;
-            for p in path {
-                v = &v[*p];
-            }
-            v.as_f64()
-        })
-        .collect();
+/// A value read from a report.
+type Field = fn(&Report) -> Option<f64>;
+
+/// Mean over `reports` of the values `get` finds (reports without one are left out).
+fn mean_of(reports: &[Report], get: impl Fn(&Report) -> Option<f64>) -> Option<f64> {
+    let vals: Vec<f64> = reports.iter().filter_map(get).collect();
     (!vals.is_empty()).then(|| vals.iter().sum::<f64>() / vals.len() as f64)
+}
+
+/// `field` of the snippet-level detection summary.
+fn snippet(field: fn(&DetectionSummary) -> Option<f64>) -> impl Fn(&Report) -> Option<f64> {
+    move |r| r.detection.snippet.as_ref().and_then(field)
+}
+
+/// `field` of the sequence-level detection summary.
+fn sequence(field: fn(&DetectionSummary) -> Option<f64>) -> impl Fn(&Report) -> Option<f64> {
+    move |r| r.detection.sequence.as_ref().and_then(field)
+}
+
+/// `field` of the surface metrics.
+fn surface(field: fn(&SurfaceMetrics) -> f64) -> impl Fn(&Report) -> Option<f64> {
+    move |r| r.surface.as_ref().map(field)
 }
 
 fn f3(v: Option<f64>) -> String {
@@ -148,7 +160,7 @@ fn f3(v: Option<f64>) -> String {
 pub async fn run(b: ValBench) -> anyhow::Result<()> {
     std::fs::create_dir_all(&b.out).with_context(|| format!("creating {}", b.out.display()))?;
     let scenes = scene_dirs(&b)?;
-    let mut reports: Vec<Vec<serde_json::Value>> = vec![Vec::new(); Variant::ALL.len()];
+    let mut reports: Vec<Vec<Report>> = vec![Vec::new(); Variant::ALL.len()];
     let mut points = Vec::new();
     let started = std::time::Instant::now();
     for scene in &scenes {
@@ -190,14 +202,14 @@ pub async fn run(b: ValBench) -> anyhow::Result<()> {
             let report = crate::demo::run_graph(args, opts)
                 .await
                 .with_context(|| format!("{} on {name}", v.name()))?;
-            let snip = report["detection"]["snippet"]["map"].as_f64();
+            let snip = snippet(|d| d.map)(&report);
             eprintln!(
                 "[{:>6.0}s] {name} {}: snippet mAP {} sequence mAP {} surface acc {}",
                 started.elapsed().as_secs_f64(),
                 v.name(),
                 f3(snip),
-                f3(report["detection"]["sequence"]["map"].as_f64()),
-                f3(report["surface"]["acc"].as_f64())
+                f3(sequence(|d| d.map)(&report)),
+                f3(surface(|m| m.acc)(&report))
             );
             reports[vi].push(report);
         }
@@ -217,7 +229,7 @@ pub async fn run(b: ValBench) -> anyhow::Result<()> {
 fn markdown(
     b: &ValBench,
     scenes: &[PathBuf],
-    reports: &[Vec<serde_json::Value>],
+    reports: &[Vec<Report>],
     points: &[(f64, f64)],
 ) -> String {
     let names: Vec<String> = scenes
@@ -255,10 +267,10 @@ fn markdown(
         s.push_str(&format!(
             "| {} | {} | {} | {} | {} | {paper} |\n",
             v.name(),
-            f3(mean_of(rr, &["detection", "snippet", "map"])),
-            f3(mean_of(rr, &["detection", "sequence", "map"])),
-            f3(mean_of(rr, &["detection", "snippet", "map_25"])),
-            f3(mean_of(rr, &["detection", "sequence", "map_25"])),
+            f3(mean_of(rr, snippet(|d| d.map))),
+            f3(mean_of(rr, sequence(|d| d.map))),
+            f3(mean_of(rr, snippet(|d| d.map_25))),
+            f3(mean_of(rr, sequence(|d| d.map_25))),
         ));
     }
     s.push_str(
@@ -269,10 +281,10 @@ fn markdown(
     // per class, evl-cpu
     let mut classes: std::collections::BTreeMap<String, (Vec<f64>, Vec<f64>)> = Default::default();
     for rep in r(Variant::EvlCpu) {
-        for (level, k) in [("snippet", 0), ("sequence", 1)] {
-            if let Some(pc) = rep["detection"][level]["per_class"].as_object() {
-                for (name, c) in pc {
-                    if let Some(ap) = c["ap"].as_f64() {
+        for (level, k) in [(&rep.detection.snippet, 0), (&rep.detection.sequence, 1)] {
+            if let Some(d) = level {
+                for (name, c) in &d.per_class {
+                    if let Some(ap) = c.ap {
                         let e = classes.entry(name.clone()).or_default();
                         if k == 0 {
                             e.0.push(ap);
@@ -315,10 +327,10 @@ fn markdown(
         };
         s.push_str(&format!(
             "| {label} | {} | {} | {} | {} | {paper} | {adt} |\n",
-            f3(mean_of(rr, &["surface", "acc"])),
-            f3(mean_of(rr, &["surface", "comp"])),
-            f3(mean_of(rr, &["surface", "prec"])),
-            f3(mean_of(rr, &["surface", "recal"])),
+            f3(mean_of(rr, surface(|m| m.acc))),
+            f3(mean_of(rr, surface(|m| m.comp))),
+            f3(mean_of(rr, surface(|m| m.prec))),
+            f3(mean_of(rr, surface(|m| m.recal))),
         ));
     }
     let n = points.len().max(1) as f64;
@@ -329,26 +341,30 @@ fn markdown(
     ));
     s.push_str("\n## Runtime (lockstep, as fast as the machine allows)\n\n| stage | ms per snippet |\n|---|---|\n");
     let rr = r(Variant::EvlCpu);
-    for (k, label) in [
-        ("lift_ms_per_snippet", "lifter: encode + lift + masks"),
+    let stages: [(Field, &str); 3] = [
         (
-            "detect_ms_per_snippet",
+            |r| r.runtime.lift_ms_per_snippet,
+            "lifter: encode + lift + masks",
+        ),
+        (
+            |r| r.runtime.detect_ms_per_snippet,
             "detector: 3D net + box heads + decoding",
         ),
         (
-            "occupancy_ms_per_snippet",
+            |r| r.runtime.occupancy_ms_per_snippet,
             "occupancy: 3D net + occupancy head",
         ),
-    ] {
+    ];
+    for (get, label) in stages {
         s.push_str(&format!(
             "| {label} | {} |\n",
-            mean_of(rr, &["runtime", k]).map_or("-".into(), |v| format!("{v:.0}"))
+            mean_of(rr, get).map_or("-".into(), |v| format!("{v:.0}"))
         ));
     }
     s.push_str(&format!(
         "\nReal-time factor of the evl-cpu runs (recording seconds per wall second, all nodes \
          sharing the machine, one snippet every 0.5 s): {}. The paper reports no runtime.\n",
-        mean_of(rr, &["runtime", "realtime_factor"]).map_or("-".into(), |v| format!("{v:.2}"))
+        mean_of(rr, |r| r.runtime.realtime_factor).map_or("-".into(), |v| format!("{v:.2}"))
     ));
     s
 }

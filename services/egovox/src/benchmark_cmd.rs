@@ -29,7 +29,7 @@ use egovox_metrics::benchmark::{
     BenchmarkResults, GT_OBBS_FILE, RESULT_FILE, SKIPPED_FILE, SequenceResult, SkippedSequence,
     benchmark_markdown,
 };
-use egovox_metrics::{DetectionEvalConfig, SurfaceDistance, SurfaceMetrics};
+use egovox_metrics::{DetectionEvalConfig, SurfaceDistance};
 
 use crate::cli::{BusArgs, ModelArgs, PipelineArgs, SurfaceArg, ViewerAddrs};
 
@@ -510,19 +510,16 @@ async fn run_sequence(
         ..Default::default()
     };
     let report = crate::demo::run_graph(pipeline, opts).await?;
-    let det = |level: &str, key: &str| report["detection"][level][key].as_f64();
-    let surface: Option<SurfaceMetrics> = serde_json::from_value(report["surface"].clone()).ok();
+    let (snippet, sequence) = (&report.detection.snippet, &report.detection.sequence);
     Ok(SequenceResult {
         dataset: ds.name.into(),
         sequence: name.to_string(),
-        snippets: report["runtime"]["evaluated_snippets"]
-            .as_u64()
-            .unwrap_or(0),
-        snippet_map: det("snippet", "map"),
-        snippet_map_25: det("snippet", "map_25"),
-        sequence_map: det("sequence", "map"),
-        sequence_map_25: det("sequence", "map_25"),
-        surface,
+        snippets: report.runtime.evaluated_snippets,
+        snippet_map: snippet.as_ref().and_then(|d| d.map),
+        snippet_map_25: snippet.as_ref().and_then(|d| d.map_25),
+        sequence_map: sequence.as_ref().and_then(|d| d.map),
+        sequence_map_25: sequence.as_ref().and_then(|d| d.map_25),
+        surface: report.surface,
         wall_s: t0.elapsed().as_secs_f64(),
     })
 }

@@ -16,6 +16,7 @@ use std::sync::{Arc, Mutex};
 
 use anyhow::{Context, bail};
 use egovox_bus::{Bus, NodeContext, ShutdownToken};
+use egovox_metrics::{ASE_CLASSES, Report, Runtime};
 use egovox_proto::{topics, v1};
 use egovox_recording::RecordingReader;
 use egovox_replayer::{ReplayHandle, ReplayStatus, ReplayerConfig};
@@ -79,8 +80,28 @@ pub async fn run_pipeline(args: PipelineArgs, demo: bool) -> anyhow::Result<()> 
 /// A node task of the graph.
 type Task<T> = tokio::task::JoinHandle<anyhow::Result<T>>;
 
-/// A model node's summary line and the runtime values it adds to the report.
-type ModelNodeReport = (String, Vec<(&'static str, f64)>);
+/// A model node's summary line and its cost.
+type ModelNodeReport = (String, ModelCost);
+
+/// What a model node spent, per snippet, as the report's runtime section holds it.
+enum ModelCost {
+    Lift { ms: f64, volumes: u64 },
+    Detect { ms: f64 },
+    Occupancy { ms: f64 },
+}
+
+impl ModelCost {
+    fn add_to(self, r: &mut Runtime) {
+        match self {
+            Self::Lift { ms, volumes } => {
+                r.lift_ms_per_snippet = Some(ms);
+                r.lifted_snippets = Some(volumes);
+            }
+            Self::Detect { ms } => r.detect_ms_per_snippet = Some(ms),
+            Self::Occupancy { ms } => r.occupancy_ms_per_snippet = Some(ms),
+        }
+    }
+}
 
 /// The nodes of a run, started and announced, before the replayer starts.
 struct Nodes {
@@ -99,7 +120,8 @@ struct Nodes {
 struct Finished {
     record: Option<egovox_recorder::RecordSummary>,
     node_lines: Vec<String>,
-    runtime: serde_json::Map<String, serde_json::Value>,
+    /// The model nodes' costs.
+    runtime: Runtime,
     scene: Option<egovox_tracker::TrackerSummary>,
     surface: Option<egovox_fuser::FuserSummary>,
     eval: egovox_evaluator::EvaluatorSummary,
@@ -107,10 +129,7 @@ struct Finished {
 
 /// Runs the graph on a recording until its end (or until the monitor ends a looping replay);
 /// returns the evaluation report (with the runtime section).
-pub async fn run_graph(
-    args: PipelineArgs,
-    mut opts: GraphOptions,
-) -> anyhow::Result<serde_json::Value> {
+pub async fn run_graph(args: PipelineArgs, mut opts: GraphOptions) -> anyhow::Result<Report> {
     let (demo, quiet) = (opts.demo, opts.quiet);
     let recording = match &args.recording {
         Some(r) => r.clone(),
@@ -225,14 +244,16 @@ pub async fn run_graph(
         );
     }
     let report = run_report(&args, wall, &replay, done.runtime, &done.eval);
-    let files = egovox_evaluator::write_report(
-        &out_dir,
-        &report,
-        &done.eval.snippet_metrics,
-        &done.eval.surface,
-    )?;
+    let files = report
+        .write(
+            &out_dir,
+            done.eval.snippet_metrics.as_ref(),
+            done.eval.surface.as_ref(),
+            &ASE_CLASSES,
+        )
+        .with_context(|| format!("writing the report into {}", out_dir.display()))?;
     if !quiet {
-        print_metrics(&report);
+        print!("{}", report.to_lines());
     }
     say!(
         quiet,
@@ -352,7 +373,10 @@ async fn start_nodes(
                     "lifter: {} frames, {} point messages, {} rejected; {} volumes, {ms:.0} ms each",
                     s.frames, s.point_messages, s.rejected, s.volumes
                 ),
-                vec![("lift_ms_per_snippet", ms), ("snippets", s.volumes as f64)],
+                ModelCost::Lift {
+                    ms,
+                    volumes: s.volumes,
+                },
             ))
         }));
         let ctx = node("detector").await?;
@@ -368,7 +392,7 @@ async fn start_nodes(
                     "detector: {} snippets, {} boxes, {} rejected; {ms:.0} ms each",
                     s.volumes, s.boxes, s.rejected
                 ),
-                vec![("detect_ms_per_snippet", ms)],
+                ModelCost::Detect { ms },
             ))
         }));
         let ctx = node("tracker").await?;
@@ -396,7 +420,7 @@ async fn start_nodes(
                         "occupancy: {} volumes, {} rejected; {ms:.0} ms each",
                         s.volumes, s.rejected
                     ),
-                    vec![("occupancy_ms_per_snippet", ms)],
+                    ModelCost::Occupancy { ms },
                 ))
             }));
             all.push("occupancy".to_string());
@@ -482,13 +506,11 @@ impl Nodes {
             None => None,
         };
         let mut node_lines = Vec::new();
-        let mut runtime = serde_json::Map::new();
+        let mut runtime = Runtime::default();
         for n in self.model_nodes {
-            let (line, values) = n.await.context("model node task")??;
+            let (line, cost) = n.await.context("model node task")??;
             node_lines.push(line);
-            for (k, v) in values {
-                runtime.insert(k.into(), serde_json::json!(v));
-            }
+            cost.add_to(&mut runtime);
         }
         let scene = match self.tracker {
             Some(t) => Some(t.await.context("tracker task")??),
@@ -677,33 +699,20 @@ fn run_report(
     args: &PipelineArgs,
     wall: f64,
     replay: &egovox_replayer::ReplaySummary,
-    mut runtime: serde_json::Map<String, serde_json::Value>,
+    models: Runtime,
     eval: &egovox_evaluator::EvaluatorSummary,
-) -> serde_json::Value {
-    runtime.insert("wall_s".into(), serde_json::json!(wall));
-    runtime.insert("recording_s".into(), serde_json::json!(replay.recording_s));
-    runtime.insert(
-        "realtime_factor".into(),
-        serde_json::json!(replay.recording_s / wall.max(1e-9)),
-    );
-    runtime.insert(
-        "pace".into(),
-        serde_json::json!(format!("{:?}", args.pace).to_lowercase()),
-    );
-    runtime.insert("rate".into(), serde_json::json!(args.rate));
-    runtime.insert(
-        "evaluated_snippets".into(),
-        serde_json::json!(eval.snippets),
-    );
-    let mut report = egovox_evaluator::report_json(
-        &eval.snippet_metrics,
-        &eval.sequence_metrics,
-        &eval.surface,
-        serde_json::Value::Object(runtime),
-    );
-    // Which snippet-level GT rule the evaluator applied (the recording decides).
-    report["detection"]["snippet_ground_truth"] =
-        eval.report["detection"]["snippet_ground_truth"].clone();
+) -> Report {
+    let mut report = eval.report.clone();
+    report.runtime = Runtime {
+        evaluated_snippets: eval.report.runtime.evaluated_snippets,
+        unevaluated: eval.report.runtime.unevaluated,
+        wall_s: Some(wall),
+        recording_s: Some(replay.recording_s),
+        realtime_factor: Some(replay.recording_s / wall.max(1e-9)),
+        pace: Some(format!("{:?}", args.pace).to_lowercase()),
+        rate: Some(args.rate),
+        ..models
+    };
     report
 }
 
@@ -812,38 +821,5 @@ impl LiveCounts {
             .unwrap_or_else(|e| e.into_inner())
             .per_snippet
             .clone()
-    }
-}
-
-/// The final metrics of a report, one line per part.
-fn print_metrics(report: &serde_json::Value) {
-    let f = |v: &serde_json::Value| v.as_f64().map_or("-".to_string(), |v| format!("{v:.3}"));
-    for level in ["snippet", "sequence"] {
-        let d = &report["detection"][level];
-        if d.is_null() {
-            println!("  detection ({level} level): no GT or no predictions");
-            continue;
-        }
-        println!(
-            "  detection ({level} level): mAP {} mAP@0.25 {} mAP@0.5 {} precision@0.2 {} recall@0.2 {}",
-            f(&d["map"]),
-            f(&d["map_25"]),
-            f(&d["map_50"]),
-            f(&d["precision_20"]),
-            f(&d["recall_20"])
-        );
-    }
-    let s = &report["surface"];
-    if s.is_null() {
-        println!("  surface: no GT mesh or no fused mesh");
-    } else {
-        println!(
-            "  surface: acc {} m, comp {} m, prec@5cm {}, recal@5cm {}, F-score {}",
-            f(&s["acc"]),
-            f(&s["comp"]),
-            f(&s["prec"]),
-            f(&s["recal"]),
-            f(&s["fscore"])
-        );
     }
 }

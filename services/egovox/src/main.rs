@@ -304,7 +304,7 @@ async fn run_node(node: NodeCommand) -> anyhow::Result<()> {
             let s = egovox_evaluator::run(ctx, cfg)
                 .await
                 .context("evaluator failed")?;
-            println!("{}", s.report);
+            println!("{}", s.report.to_json());
             close(bus).await;
         }
         NodeCommand::Tracker(a) => {

@@ -19,9 +19,9 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use clap::Args;
 use egovox_bus::{LatencyHistogram, NodeStats, Pace, TopicCounters};
+use egovox_metrics::Report;
 use egovox_replayer::ReplayStatus;
 use serde::Serialize;
-use serde_json::json;
 
 use crate::cli::PipelineArgs;
 use crate::demo::GraphOptions;
@@ -458,40 +458,193 @@ pub async fn run(args: SoakArgs) -> anyhow::Result<()> {
     let nodes: Vec<Arc<NodeStats>> = s.nodes.iter().map(|n| n.stats.clone()).collect();
     let samples = std::mem::take(&mut s.samples);
     drop(s);
-    let summary = summarize(&args, &samples, &nodes, wall_s, report, &recording);
+    let summary = summarize(&args, samples, &nodes, wall_s, report, &recording);
 
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     let json_path = out.join("soak.json");
     std::fs::write(&json_path, serde_json::to_string_pretty(&summary)?)
         .with_context(|| format!("cannot write {}", json_path.display()))?;
     let png_path = out.join("soak.png");
-    plot(&samples, &png_path)?;
+    plot(&summary.samples, &png_path)?;
     print_summary(&summary);
     println!("  report: {}, {}", json_path.display(), png_path.display());
-    if pace == Pace::Lockstep
-        && (summary["lost"]["total"].as_u64() != Some(0)
-            || summary["clock_ticks_lost"]["total"].as_u64() != Some(0))
-    {
+    if pace == Pace::Lockstep && (summary.lost.total != 0 || summary.clock_ticks_lost.total != 0) {
         bail!(
             "messages were lost in lockstep: {} (clock ticks: {})",
-            summary["lost"]["by_topic"],
-            summary["clock_ticks_lost"]["by_topic"]
+            summary.lost.describe(),
+            summary.clock_ticks_lost.describe()
         );
     }
     Ok(())
 }
 
-/// The soak's report: settings, samples, RSS growth, per-stage latency over the whole run,
-/// drops, losses and the evaluation of the run.
+/// `soak.json`: settings, RSS and heap growth, per-stage latency over the whole run, drops,
+/// losses, the evaluation of the run and every sample.
+#[derive(Debug, Serialize)]
+struct SoakReport {
+    duration_s: f64,
+    interval_s: f64,
+    warmup_s: f64,
+    pace: String,
+    rate: f64,
+    recording: String,
+    wall_s: f64,
+    /// Passes over the recording begun.
+    passes: u64,
+    /// Messages the replayer published.
+    replayed: u64,
+    rss: Memory,
+    heap: Memory,
+    cpu_cores_mean: f64,
+    load1_mean: f64,
+    stages: BTreeMap<String, StageReport>,
+    lost: Losses,
+    clock_ticks_lost: Losses,
+    evaluation: Report,
+    samples: Vec<Sample>,
+}
+
+/// Growth of one memory measure after the warm-up.
+#[derive(Debug, Serialize)]
+struct Memory {
+    /// The window peak's growth; `null` when too few samples came after the warm-up.
+    growth: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    floor: Option<Growth>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    peak: Option<Growth>,
+    max_mb: f64,
+    /// First and last sample time of the first third.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    baseline_t_s: Option<[f64; 2]>,
+    /// First and last sample time of the last third.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    end_t_s: Option<[f64; 2]>,
+    /// How growth was measured, or why it was not.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    method: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    note: Option<String>,
+}
+
+/// One node over the whole run.
+#[derive(Debug, Serialize)]
+struct StageReport {
+    inputs: u64,
+    mean_ms: f64,
+    p50_ms: f64,
+    p99_ms: f64,
+    max_ms: f64,
+    received: u64,
+    published: u64,
+    dropped: u64,
+    rejected: u64,
+    decode_errors: u64,
+    /// Clock ticks a realtime queue superseded (no data).
+    ticks_superseded: u64,
+    topics: BTreeMap<String, TopicReport>,
+}
+
+/// One topic of one node.
+#[derive(Debug, Serialize)]
+struct TopicReport {
+    received: u64,
+    published: u64,
+    dropped: u64,
+    rejected: u64,
+    decode_errors: u64,
+    bytes: u64,
+}
+
+impl From<TopicCounters> for TopicReport {
+    fn from(c: TopicCounters) -> Self {
+        Self {
+            received: c.received,
+            published: c.published,
+            dropped: c.dropped,
+            rejected: c.rejected,
+            decode_errors: c.decode_errors,
+            bytes: c.bytes,
+        }
+    }
+}
+
+/// Messages lost, in all and per topic and node.
+#[derive(Debug, Serialize)]
+struct Losses {
+    total: u64,
+    by_topic: BTreeMap<String, BTreeMap<String, u64>>,
+}
+
+impl Losses {
+    fn new(by_topic: BTreeMap<String, BTreeMap<String, u64>>) -> Self {
+        let total = by_topic.values().flat_map(|m| m.values()).sum();
+        Self { total, by_topic }
+    }
+
+    fn describe(&self) -> String {
+        format!(
+            "{} {}",
+            self.total,
+            serde_json::to_string(&self.by_topic).unwrap_or_default()
+        )
+    }
+}
+
+/// Growth of the window floors and peaks of a measure over `after` (the samples after the
+/// warm-up).
+fn memory(
+    after: &[&Sample],
+    floor: fn(&Sample) -> f64,
+    peak: fn(&Sample) -> f64,
+    max_mb: f64,
+    of: &str,
+) -> Memory {
+    let t: Vec<f64> = after.iter().map(|s| s.t_s).collect();
+    let series = |get: fn(&Sample) -> f64| -> Vec<f64> { after.iter().map(|s| get(s)).collect() };
+    match (
+        Growth::of(&t, &series(floor)),
+        Growth::of(&t, &series(peak)),
+    ) {
+        (Some(floor), Some(peak)) => {
+            let third = after.len() / 3;
+            Memory {
+                growth: Some(peak.growth),
+                floor: Some(floor),
+                peak: Some(peak),
+                max_mb,
+                baseline_t_s: Some([after[0].t_s, after[third - 1].t_s]),
+                end_t_s: Some([after[after.len() - third].t_s, after[after.len() - 1].t_s]),
+                method: Some(format!(
+                    "{of}: median window peak (and floor) of the last third of the samples \
+                     after the warm-up vs the first third, and the Theil-Sen slope over all \
+                     of them; growth is the peak's"
+                )),
+                note: None,
+            }
+        }
+        _ => Memory {
+            growth: None,
+            floor: None,
+            peak: None,
+            max_mb,
+            baseline_t_s: None,
+            end_t_s: None,
+            method: None,
+            note: Some("fewer than 6 samples after the warm-up: growth not measured".into()),
+        },
+    }
+}
+
+/// The soak's report from its samples, the nodes' statistics and the run's evaluation.
 fn summarize(
     args: &SoakArgs,
-    samples: &[Sample],
+    samples: Vec<Sample>,
     nodes: &[Arc<NodeStats>],
     wall_s: f64,
-    report: serde_json::Value,
+    evaluation: Report,
     recording: &Path,
-) -> serde_json::Value {
-    let recording = recording.display().to_string();
+) -> SoakReport {
     // Growth: the median over the last third of the samples after the warm-up against that over
     // the first third, of the window peaks (highest of the 100 ms polls) and of the window floors
     // (lowest). A leak raises both; single bursts and the snippets' allocate-and-free cycle move
@@ -501,187 +654,139 @@ fn summarize(
     // taken after the drain (nodes ended, memory freed) is left out.
     let running: &[Sample] = match samples.split_last() {
         Some((last, rest)) if last.t_s > args.duration => rest,
-        _ => samples,
+        _ => &samples,
     };
     let after: Vec<&Sample> = running.iter().filter(|s| s.t_s >= args.warmup).collect();
     let max_rss = samples.iter().map(|s| s.rss_peak_mb).fold(0.0, f64::max);
     let max_heap = samples.iter().map(|s| s.heap_peak_mb).fold(0.0, f64::max);
-    let series = |get: fn(&Sample) -> f64| -> (Vec<f64>, Vec<f64>) {
-        (
-            after.iter().map(|s| s.t_s).collect(),
-            after.iter().map(|s| get(s)).collect(),
-        )
-    };
-    let measure =
-        |floor: (Vec<f64>, Vec<f64>), peak: (Vec<f64>, Vec<f64>), max_mb: f64, of: &str| match (
-            Growth::of(&floor.0, &floor.1),
-            Growth::of(&peak.0, &peak.1),
-        ) {
-            (Some(floor), Some(peak)) => {
-                let third = after.len() / 3;
-                json!({
-                    "growth": peak.growth,
-                    "floor": floor,
-                    "peak": peak,
-                    "max_mb": max_mb,
-                    "baseline_t_s": [after[0].t_s, after[third - 1].t_s],
-                    "end_t_s": [after[after.len() - third].t_s, after[after.len() - 1].t_s],
-                    "method": format!(
-                        "{of}: median window peak (and floor) of the last third of the samples \
-                         after the warm-up vs the first third, and the Theil-Sen slope over all \
-                         of them; growth is the peak's"
-                    ),
-                })
-            }
-            _ => json!({
-                "max_mb": max_mb,
-                "growth": null,
-                "note": "fewer than 6 samples after the warm-up: growth not measured",
-            }),
-        };
-    let rss = measure(
-        series(|s| s.rss_floor_mb),
-        series(|s| s.rss_peak_mb),
+    let rss = memory(
+        &after,
+        |s| s.rss_floor_mb,
+        |s| s.rss_peak_mb,
         max_rss,
         "resident set",
     );
-    let heap = measure(
-        series(|s| s.heap_floor_mb),
-        series(|s| s.heap_peak_mb),
+    let heap = memory(
+        &after,
+        |s| s.heap_floor_mb,
+        |s| s.heap_peak_mb,
         max_heap,
         "live heap bytes (allocated, not freed)",
     );
-    let mut stages = serde_json::Map::new();
-    for n in nodes {
-        let h = n.latency_histogram();
-        let (data, ticks) = data_counters(&n.topics());
-        let topics: serde_json::Map<String, serde_json::Value> = n
-            .topics()
-            .into_iter()
-            .map(|(t, c)| {
-                let v = json!({
-                    "received": c.received,
-                    "published": c.published,
-                    "dropped": c.dropped,
-                    "rejected": c.rejected,
-                    "decode_errors": c.decode_errors,
-                    "bytes": c.bytes,
-                });
-                (t, v)
-            })
-            .collect();
-        stages.insert(
-            n.node().to_string(),
-            json!({
-                "inputs": h.count(),
-                "mean_ms": h.mean_ms(),
-                "p50_ms": h.quantile(0.5),
-                "p99_ms": h.quantile(0.99),
-                "max_ms": h.max_ms(),
-                "received": data.received,
-                "published": data.published,
-                "dropped": data.dropped,
-                "rejected": data.rejected,
-                "decode_errors": data.decode_errors,
-                "ticks_superseded": ticks,
-                "topics": topics,
-            }),
-        );
-    }
+    let stages = nodes
+        .iter()
+        .map(|n| {
+            let h = n.latency_histogram();
+            let (data, ticks) = data_counters(&n.topics());
+            let topics = n
+                .topics()
+                .into_iter()
+                .map(|(t, c)| (t, TopicReport::from(c)))
+                .collect();
+            let stage = StageReport {
+                inputs: h.count(),
+                mean_ms: h.mean_ms(),
+                p50_ms: h.quantile(0.5),
+                p99_ms: h.quantile(0.99),
+                max_ms: h.max_ms(),
+                received: data.received,
+                published: data.published,
+                dropped: data.dropped,
+                rejected: data.rejected,
+                decode_errors: data.decode_errors,
+                ticks_superseded: ticks,
+                topics,
+            };
+            (n.node().to_string(), stage)
+        })
+        .collect();
     let (clock, lost): (BTreeMap<_, _>, BTreeMap<_, _>) =
         losses(nodes).into_iter().partition(|(t, _)| is_clock(t));
-    let total: u64 = lost.values().flat_map(|m| m.values()).sum();
-    let ticks: u64 = clock.values().flat_map(|m| m.values()).sum();
-    let cpu: Vec<f64> = samples.iter().map(|s| s.cpu_cores).collect();
-    json!({
-        "duration_s": args.duration,
-        "interval_s": args.interval,
-        "warmup_s": args.warmup,
-        "pace": format!("{:?}", args.pipeline.pace).to_lowercase(),
-        "rate": args.pipeline.rate,
-        "recording": recording,
-        "wall_s": wall_s,
-        "passes": samples.last().map_or(0, |s| s.loops + 1),
-        "replayed": samples.last().map_or(0, |s| s.replayed),
-        "rss": rss,
-        "heap": heap,
-        "cpu_cores_mean": cpu.iter().sum::<f64>() / cpu.len().max(1) as f64,
-        "load1_mean": samples.iter().map(|s| s.load1).sum::<f64>() / samples.len().max(1) as f64,
-        "stages": stages,
-        "lost": { "total": total, "by_topic": lost },
-        "clock_ticks_lost": { "total": ticks, "by_topic": clock },
-        "evaluation": report,
-        "samples": samples,
-    })
+    let mean = |get: fn(&Sample) -> f64| {
+        samples.iter().map(get).sum::<f64>() / samples.len().max(1) as f64
+    };
+    SoakReport {
+        duration_s: args.duration,
+        interval_s: args.interval,
+        warmup_s: args.warmup,
+        pace: format!("{:?}", args.pipeline.pace).to_lowercase(),
+        rate: args.pipeline.rate,
+        recording: recording.display().to_string(),
+        wall_s,
+        passes: samples.last().map_or(0, |s| s.loops + 1),
+        replayed: samples.last().map_or(0, |s| s.replayed),
+        rss,
+        heap,
+        cpu_cores_mean: mean(|s| s.cpu_cores),
+        load1_mean: mean(|s| s.load1),
+        stages,
+        lost: Losses::new(lost),
+        clock_ticks_lost: Losses::new(clock),
+        evaluation,
+        samples,
+    }
 }
 
-fn print_summary(s: &serde_json::Value) {
-    let f = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
+fn print_summary(s: &SoakReport) {
     println!(
         "egovox soak — {} pace, rate {}: {:.0} s wall, {} passes, {} messages replayed",
-        s["pace"].as_str().unwrap_or("?"),
-        s["rate"],
-        f(&s["wall_s"]),
-        s["passes"],
-        s["replayed"]
+        s.pace, s.rate, s.wall_s, s.passes, s.replayed
     );
-    let memory = |name: &str, m: &serde_json::Value| match m["growth"].as_f64() {
-        Some(_) => println!(
+    let memory = |name: &str, m: &Memory| match (&m.floor, &m.peak) {
+        (Some(floor), Some(peak)) => println!(
             "  {name}: window floor {:.0} -> {:.0} MB ({:+.2} %, {:+.2} MB/min), window peak {:.0} -> {:.0} MB ({:+.2} %, {:+.2} MB/min), first vs last third after the warm-up (from {:.0} s) and Theil-Sen slope; max {:.0} MB",
-            f(&m["floor"]["baseline_mb"]),
-            f(&m["floor"]["end_mb"]),
-            100.0 * f(&m["floor"]["growth"]),
-            f(&m["floor"]["slope_mb_per_min"]),
-            f(&m["peak"]["baseline_mb"]),
-            f(&m["peak"]["end_mb"]),
-            100.0 * f(&m["peak"]["growth"]),
-            f(&m["peak"]["slope_mb_per_min"]),
-            f(&m["baseline_t_s"][0]),
-            f(&m["max_mb"]),
+            floor.baseline_mb,
+            floor.end_mb,
+            100.0 * floor.growth,
+            floor.slope_mb_per_min,
+            peak.baseline_mb,
+            peak.end_mb,
+            100.0 * peak.growth,
+            peak.slope_mb_per_min,
+            m.baseline_t_s.map_or(f64::NAN, |t| t[0]),
+            m.max_mb,
         ),
-        None => println!(
+        _ => println!(
             "  {name}: max {:.0} MB (too few samples after the warm-up to measure growth)",
-            f(&m["max_mb"])
+            m.max_mb
         ),
     };
-    memory("RSS", &s["rss"]);
-    memory("live heap", &s["heap"]);
+    memory("RSS", &s.rss);
+    memory("live heap", &s.heap);
     println!(
         "  CPU {:.2} cores on average, machine load average {:.1} (RSS minus live heap is what the allocator keeps, code and stacks)",
-        f(&s["cpu_cores_mean"]),
-        f(&s["load1_mean"])
+        s.cpu_cores_mean, s.load1_mean
     );
     println!(
         "  {:<10} {:>8} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8}",
         "stage", "inputs", "mean ms", "p50 ms", "p99 ms", "max ms", "dropped", "rejected", "ticks"
     );
-    if let Some(stages) = s["stages"].as_object() {
-        for (name, st) in stages {
-            let u = |k: &str| st[k].as_u64().unwrap_or(0);
-            println!(
-                "  {:<10} {:>8} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>8} {:>8} {:>8}",
-                name,
-                u("inputs"),
-                f(&st["mean_ms"]),
-                f(&st["p50_ms"]),
-                f(&st["p99_ms"]),
-                f(&st["max_ms"]),
-                u("dropped"),
-                u("rejected") + u("decode_errors"),
-                u("ticks_superseded")
-            );
-        }
+    for (name, st) in &s.stages {
+        println!(
+            "  {:<10} {:>8} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>8} {:>8} {:>8}",
+            name,
+            st.inputs,
+            st.mean_ms,
+            st.p50_ms,
+            st.p99_ms,
+            st.max_ms,
+            st.dropped,
+            st.rejected + st.decode_errors,
+            st.ticks_superseded
+        );
     }
-    println!("  lost: {} {}", s["lost"]["total"], s["lost"]["by_topic"]);
+    println!("  lost: {}", s.lost.describe());
     println!(
         "  clock ticks superseded (realtime queues; no data): {}",
-        s["clock_ticks_lost"]["total"]
+        s.clock_ticks_lost.total
     );
-    let det = &s["evaluation"]["detection"];
+    let map = |d: &Option<egovox_metrics::DetectionSummary>| {
+        d.as_ref().and_then(|d| d.map).unwrap_or(f64::NAN)
+    };
     println!(
         "  detection mAP: snippet {:.3}, sequence {:.3}",
-        f(&det["snippet"]["map"]),
-        f(&det["sequence"]["map"])
+        map(&s.evaluation.detection.snippet),
+        map(&s.evaluation.detection.sequence)
     );
 }
 

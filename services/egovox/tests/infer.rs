@@ -42,10 +42,13 @@ fn infer_imports_atek_shards_and_runs_the_demo_graph() {
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(report["detection"]["snippet_ground_truth"], "visible");
     assert!(
-        report["runtime"]["snippets"].as_u64().unwrap_or(0) > 0
-            || report["detection"]["snippet"].is_object(),
+        report["runtime"]["evaluated_snippets"]
+            .as_u64()
+            .unwrap_or(0)
+            > 0,
         "{report}"
     );
+    assert!(report["detection"]["snippet"].is_object(), "{report}");
 
     // The import is kept and reused.
     let again = ok(

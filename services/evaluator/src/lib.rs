@@ -15,15 +15,14 @@
 //! `out_dir`. A part without GT (or without predictions) is `null`. Malformed inputs are
 //! rejected and counted. The metrics themselves live in `egovox-metrics`.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::Context;
 use egovox_bus::{Input, NodeContext};
 use egovox_geom::VoxelGridSpec;
-use egovox_metrics::plot::{Chart, Series, bar_chart, histogram, line_chart};
 use egovox_metrics::streaming::StreamingEvaluation;
 use egovox_metrics::{
-    ASE_CLASSES, Detection, DetectionEvalConfig, DetectionMetrics, DetectionSummary, GroundTruth,
+    ASE_CLASSES, Detection, DetectionEvalConfig, DetectionMetrics, GroundTruth, Report,
     SurfaceEvalConfig, SurfaceEvaluation, TriMesh,
 };
 use egovox_proto::{topics, v1};
@@ -62,8 +61,8 @@ pub struct EvaluatorSummary {
     /// [`egovox_metrics::streaming::MAX_SNIPPETS_WITHOUT_GT`] came before any GT.
     pub unevaluated: u64,
     pub rejected: u64,
-    /// `report.json` as written (without the caller's runtime section).
-    pub report: serde_json::Value,
+    /// `report.json` as written (the runtime section holds the evaluator's counts only).
+    pub report: Report,
     pub snippet_metrics: Option<DetectionMetrics>,
     pub sequence_metrics: Option<DetectionMetrics>,
     pub surface: Option<SurfaceEvaluation>,
@@ -109,191 +108,6 @@ fn boxes_of(msg: &v1::Boxes) -> (Vec<MetricBox>, Vec<String>) {
 
 fn mesh_of(msg: &v1::Mesh, name: &str) -> Result<TriMesh, String> {
     TriMesh::from_flat(name, &msg.vertices, &msg.indices).map_err(|e| e.to_string())
-}
-
-fn summary_json(m: &Option<DetectionMetrics>) -> serde_json::Value {
-    match m {
-        Some(m) => serde_json::to_value(DetectionSummary::new(m, &ASE_CLASSES))
-            .unwrap_or(serde_json::Value::Null),
-        None => serde_json::Value::Null,
-    }
-}
-
-/// The report object (`runtime` is filled by whoever knows the run: the demo, the bench).
-pub fn report_json(
-    snippet: &Option<DetectionMetrics>,
-    sequence: &Option<DetectionMetrics>,
-    surface: &Option<SurfaceEvaluation>,
-    runtime: serde_json::Value,
-) -> serde_json::Value {
-    serde_json::json!({
-        "detection": {
-            "snippet": summary_json(snippet),
-            "sequence": summary_json(sequence),
-        },
-        "surface": match surface {
-            Some(s) => serde_json::to_value(s.metrics).unwrap_or(serde_json::Value::Null),
-            None => serde_json::Value::Null,
-        },
-        "runtime": runtime,
-    })
-}
-
-fn fmt(v: Option<f64>) -> String {
-    v.map_or("-".into(), |v| format!("{v:.4}"))
-}
-
-/// `report.md`: the headline tables in the layout of the paper's (detection, surface).
-pub fn report_markdown(report: &serde_json::Value) -> String {
-    let mut s = String::from("# egovox evaluation report\n\n## 3D detection\n\n");
-    s.push_str("| level | mAP | mAP@0.25 | mAP@0.5 | precision@0.2 | recall@0.2 |\n|---|---|---|---|---|---|\n");
-    for level in ["snippet", "sequence"] {
-        let d = &report["detection"][level];
-        let g = |k: &str| fmt(d[k].as_f64());
-        s.push_str(&format!(
-            "| {level} | {} | {} | {} | {} | {} |\n",
-            g("map"),
-            g("map_25"),
-            g("map_50"),
-            g("precision_20"),
-            g("recall_20")
-        ));
-    }
-    for level in ["snippet", "sequence"] {
-        let Some(pc) = report["detection"][level]["per_class"].as_object() else {
-            continue;
-        };
-        s.push_str(&format!(
-            "\n### Per class ({level} level)\n\n| class | AP | GT | predictions |\n|---|---|---|---|\n"
-        ));
-        for (name, c) in pc {
-            s.push_str(&format!(
-                "| {name} | {} | {} | {} |\n",
-                fmt(c["ap"].as_f64()),
-                c["num_gt"],
-                c["num_pred"]
-            ));
-        }
-    }
-    s.push_str("\n## Surface\n\n| Acc (m) | Comp (m) | Prec@5cm | Recal@5cm | F-score |\n|---|---|---|---|---|\n");
-    let m = &report["surface"];
-    let g = |k: &str| fmt(m[k].as_f64());
-    s.push_str(&format!(
-        "| {} | {} | {} | {} | {} |\n",
-        g("acc"),
-        g("comp"),
-        g("prec"),
-        g("recal"),
-        g("fscore")
-    ));
-    if let Some(d) = m["distance"].as_str() {
-        s.push_str(&format!("\nSample-to-mesh distance: {d}.\n"));
-    }
-    if let Some(rule) = report["detection"]["snippet_ground_truth"].as_str() {
-        s.push_str(&format!(
-            "\nSnippet-level GT: {}.\n",
-            match rule {
-                "visible" => "boxes visible in a frame of the snippet (gt/visible), centre in its grid",
-                _ => "every GT box whose centre is in the snippet's grid (the recording has no gt/visible)",
-            }
-        ));
-    }
-    if let Some(rt) = report["runtime"].as_object() {
-        s.push_str("\n## Runtime\n\n| key | value |\n|---|---|\n");
-        for (k, v) in rt {
-            // Rounded for reading; report.json keeps every digit.
-            let v = match v.as_f64() {
-                Some(x) if v.is_f64() => format!("{x:.3}"),
-                _ => v.to_string(),
-            };
-            s.push_str(&format!("| {k} | {v} |\n"));
-        }
-    }
-    s
-}
-
-/// Writes report.json, report.md and the plots into `dir`; returns the files.
-pub fn write_report(
-    dir: &Path,
-    report: &serde_json::Value,
-    snippet: &Option<DetectionMetrics>,
-    surface: &Option<SurfaceEvaluation>,
-) -> anyhow::Result<Vec<PathBuf>> {
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let mut files = Vec::new();
-    let json = dir.join("report.json");
-    std::fs::write(&json, serde_json::to_string_pretty(report)?)
-        .with_context(|| format!("writing {}", json.display()))?;
-    files.push(json);
-    let md = dir.join("report.md");
-    std::fs::write(&md, report_markdown(report))
-        .with_context(|| format!("writing {}", md.display()))?;
-    files.push(md);
-    let name = |c: u32| {
-        ASE_CLASSES
-            .get(c as usize)
-            .copied()
-            .unwrap_or("?")
-            .to_string()
-    };
-    if let Some(m) = snippet {
-        let k25 = m
-            .iou_thresholds
-            .iter()
-            .position(|t| (t - 0.25).abs() < 1e-9);
-        let mut series = Vec::new();
-        let mut bars = Vec::new();
-        for c in m.per_class.values() {
-            let Some(ap) = c.ap else { continue };
-            bars.push((name(c.class_id), ap));
-            if let Some(curve) = k25.and_then(|k| c.curves.get(k)) {
-                let mut pts = vec![(0.0, 1.0)];
-                pts.extend(
-                    curve
-                        .recall
-                        .iter()
-                        .copied()
-                        .zip(curve.precision.iter().copied()),
-                );
-                series.push(Series {
-                    name: name(c.class_id),
-                    points: pts,
-                });
-            }
-        }
-        let mut chart = Chart::new(
-            "precision-recall at IoU 0.25 (snippets)",
-            "recall",
-            "precision",
-        );
-        chart.x_range = Some((0.0, 1.0));
-        chart.y_range = Some((0.0, 1.0));
-        let pr = dir.join("pr_curves.png");
-        line_chart(&chart, &series)
-            .save(&pr)
-            .with_context(|| format!("writing {}", pr.display()))?;
-        files.push(pr);
-        let mut chart = Chart::new("AP per class (snippets, IoU 0.05:0.50)", "AP", "");
-        chart.x_range = Some((0.0, 1.0));
-        let ap = dir.join("ap_per_class.png");
-        bar_chart(&chart, &bars)
-            .save(&ap)
-            .with_context(|| format!("writing {}", ap.display()))?;
-        files.push(ap);
-    }
-    if let Some(s) = surface {
-        let chart = Chart::new(
-            "surface error: predicted samples to GT mesh",
-            "distance (m)",
-            "samples",
-        );
-        let h = dir.join("surface_errors.png");
-        histogram(&chart, &s.pred_to_gt_m, 40, (0.0, 0.2))
-            .save(&h)
-            .with_context(|| format!("writing {}", h.display()))?;
-        files.push(h);
-    }
-    Ok(files)
 }
 
 fn detections(boxes: Vec<MetricBox>) -> Vec<Detection> {
@@ -377,7 +191,9 @@ pub async fn run(ctx: NodeContext, cfg: EvaluatorConfig) -> anyhow::Result<Evalu
                 summary.snippets = st.snippets();
                 if summary.snippets.is_multiple_of(cfg.every.max(1)) {
                     let sm = st.snippet_metrics();
-                    let report = report_json(&sm, &None, &None, serde_json::Value::Null);
+                    let mut report =
+                        Report::new(sm.as_ref(), None, None, st.snippet_rule(), &ASE_CLASSES);
+                    report.runtime.evaluated_snippets = summary.snippets;
                     let mut values = std::collections::HashMap::new();
                     values.insert("snippets".to_string(), summary.snippets as f64);
                     if let Some(m) = &sm {
@@ -399,7 +215,7 @@ pub async fn run(ctx: NodeContext, cfg: EvaluatorConfig) -> anyhow::Result<Evalu
                             recording_id: String::new(),
                         }),
                         values,
-                        report_json: report.to_string(),
+                        report_json: report.to_json(),
                     };
                     publisher.put(&msg, log_ns).await?;
                 }
@@ -431,20 +247,25 @@ pub async fn run(ctx: NodeContext, cfg: EvaluatorConfig) -> anyhow::Result<Evalu
         }
         None => None,
     };
-    summary.report = report_json(
-        &summary.snippet_metrics,
-        &summary.sequence_metrics,
-        &summary.surface,
-        serde_json::json!({ "snippets": summary.snippets, "unevaluated": summary.unevaluated }),
+    summary.report = Report::new(
+        summary.snippet_metrics.as_ref(),
+        summary.sequence_metrics.as_ref(),
+        summary.surface.as_ref().map(|s| &s.metrics),
+        st.snippet_rule(),
+        &ASE_CLASSES,
     );
-    summary.report["detection"]["snippet_ground_truth"] = st.snippet_rule().into();
+    summary.report.runtime.evaluated_snippets = summary.snippets;
+    summary.report.runtime.unevaluated = summary.unevaluated;
     if let Some(dir) = &cfg.out_dir {
-        summary.files = write_report(
-            dir,
-            &summary.report,
-            &summary.snippet_metrics,
-            &summary.surface,
-        )?;
+        summary.files = summary
+            .report
+            .write(
+                dir,
+                summary.snippet_metrics.as_ref(),
+                summary.surface.as_ref(),
+                &ASE_CLASSES,
+            )
+            .with_context(|| format!("writing the report into {}", dir.display()))?;
     }
     // The final metrics on the topic too, for whoever watches.
     let mut values = std::collections::HashMap::new();
@@ -459,7 +280,7 @@ pub async fn run(ctx: NodeContext, cfg: EvaluatorConfig) -> anyhow::Result<Evalu
                     recording_id: String::new(),
                 }),
                 values,
-                report_json: summary.report.to_string(),
+                report_json: summary.report.to_json(),
             },
             0,
         )

@@ -172,22 +172,20 @@ async fn evaluator_scores_snippets_scene_and_surface() {
     // snippet level, class 2 only (the far box is in no snippet grid): 4 GT, detections in score
     // order FP(0.95), a(0.9), b(0.8), a(0.7) -> precision 0, 1/2, 2/3, 3/4 at recall 0, .25, .5, .75;
     // COCO's envelope gives 0.75 up to recall 0.75 and 0 above: AP = 76 points of 101 * 0.75
-    let snip = &r["detection"]["snippet"];
+    let snip = r.detection.snippet.as_ref().expect("snippet metrics");
     let expect = 76.0 * 0.75 / 101.0;
+    assert!((snip.map.unwrap() - expect).abs() < 1e-9, "{snip:?}");
+    assert_eq!(snip.per_class["shelf"].num_gt, 4, "class 2 is shelf");
     assert!(
-        (snip["map"].as_f64().unwrap() - expect).abs() < 1e-9,
-        "{snip}"
-    );
-    assert_eq!(snip["per_class"]["shelf"]["num_gt"], 4, "class 2 is shelf");
-    assert!(
-        snip["per_class"].get("chair").is_none(),
+        !snip.per_class.contains_key("chair"),
         "class 3 is in no snippet grid"
     );
-    let seq = &r["detection"]["sequence"];
-    assert!((seq["map"].as_f64().unwrap() - 1.0).abs() < 1e-12, "{seq}");
-    let surf = &r["surface"];
-    assert!(surf["acc"].as_f64().unwrap() < 1e-9);
-    assert!((surf["prec"].as_f64().unwrap() - 1.0).abs() < 1e-12);
+    let seq = r.detection.sequence.as_ref().expect("sequence metrics");
+    assert!((seq.map.unwrap() - 1.0).abs() < 1e-12, "{seq:?}");
+    let surf = r.surface.expect("surface metrics");
+    assert!(surf.acc < 1e-9);
+    assert!((surf.prec - 1.0).abs() < 1e-12);
+    assert_eq!(r.runtime.evaluated_snippets, 2);
     for f in [
         "report.json",
         "report.md",
@@ -206,6 +204,11 @@ async fn evaluator_scores_snippets_scene_and_surface() {
     }
     assert_eq!(got.len(), 2, "{got:?}");
     assert_eq!(got[0].values["snippets"], 2.0);
-    let last: serde_json::Value = serde_json::from_str(&got[1].report_json).unwrap();
-    assert_eq!(&last["detection"], &r["detection"]);
+    assert_eq!(
+        got[1].report_json,
+        r.to_json(),
+        "the final message carries the report as written"
+    );
+    let written = std::fs::read_to_string(tmp.path().join("report.json")).unwrap();
+    assert_eq!(written, r.to_json_pretty());
 }

@@ -172,7 +172,10 @@ async fn live_snippet_map_equals_the_offline_evaluation() {
     let s = node.await.unwrap().unwrap();
     assert_eq!(s.snippets, 4);
     assert_eq!(s.rejected, 0);
-    assert_eq!(s.report["detection"]["snippet_ground_truth"], "visible");
+    assert_eq!(
+        s.report.detection.snippet_ground_truth,
+        egovox_metrics::SnippetGroundTruth::Visible
+    );
     let live = s.snippet_metrics.expect("snippet metrics");
     assert_eq!(live.num_groups, offline.metrics.num_groups);
     let live_map = live.map.unwrap();
