@@ -23,11 +23,12 @@ use egovox_evl::config::{EncoderConfig, EvlConfig, UpsamplerConfig};
 use egovox_evl::cpu::CpuEvl;
 use egovox_evl::dpt::Dpt;
 use egovox_evl::flops;
-use egovox_evl::lifter::{Lifter, LifterInput, Pose};
+use egovox_evl::lifter::{Lifter, LifterInput};
 use egovox_evl::net3d::{Evl3d, NECK_WIDTHS, Net3dConfig, simple_nms3d, voxel_to_obbs};
 use egovox_evl::snippet::{Snippet, VoxelGrid};
 use egovox_evl::vit::DinoV2;
 use egovox_evl::weights::rule_tensor;
+use egovox_geom::PoseTw;
 use egovox_geom::Stream;
 use egovox_train::data::{SceneData, SnippetOptions};
 
@@ -437,7 +438,7 @@ fn bench_lite(snippet: &Snippet, reps: usize) -> Result<()> {
 
         let t0 = Instant::now();
         let t_voxel_world = lifted.t_world_voxel.inverse();
-        let ts_world_cam: Vec<Pose> = lifted
+        let ts_world_cam: Vec<PoseTw> = lifted
             .ts_world_rig
             .iter()
             .zip(&rgb.cams)

@@ -21,11 +21,12 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use crate::config::{Aggregation, EncoderConfig, EvlConfig, UpsamplerConfig};
-use crate::lifter::{CameraTw, Lifter, Pose, voxel_centres};
+use crate::lifter::{Lifter, voxel_centres};
 use crate::net3d::{DecodeConfig, HeadActivation, HeadsOutput, ObbDetections, simple_nms3d};
 use crate::snippet::{Snippet, VoxelGrid};
 use crate::weights::fnv1a64;
 use egovox_geom::Stream;
+use egovox_geom::{CameraTw, PoseTw};
 use egovox_ops::{
     Conv3dConfig, accumulate_frame_samples, bilinear_sample_2d, channel_affine, conv3d,
     upsample_trilinear3d_x2,
@@ -561,7 +562,7 @@ struct FrameSamples {
 /// Projects voxel centres into a camera already scaled to its feature map: released lifter
 /// validity (inside the image and the valid radius, z > 0) and position `(u - 0.5, v - 0.5)`
 /// (grid_sample with align_corners=False on the rescaled camera).
-fn frame_samples(cam: &CameraTw, t_cam_world: &Pose, centres: &[Vector3<f64>]) -> FrameSamples {
+fn frame_samples(cam: &CameraTw, t_cam_world: &PoseTw, centres: &[Vector3<f64>]) -> FrameSamples {
     let n = centres.len();
     let mut s = FrameSamples {
         coords: vec![0f32; 2 * n],

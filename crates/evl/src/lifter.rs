@@ -10,7 +10,8 @@
 //! invalid samples are 0. Geometry is evaluated in f64 (STYLE: precision matters there).
 
 use candle_core::{DType, Tensor};
-use nalgebra::{Matrix3, Vector3};
+use egovox_geom::{CameraTw, PoseTw};
+use nalgebra::Vector3;
 
 use crate::config::{FreeSpaceMode, LifterConfig};
 use crate::weights::{fnv1a64, rule_u_s};
@@ -20,205 +21,18 @@ use crate::weights::{fnv1a64, rule_u_s};
 pub enum LifterError {
     #[error("lifter input: {0}")]
     Input(String),
-    #[error("gravity alignment of the voxel frame failed: {0}")]
+    #[error("lifter geometry: {0}")]
     Geom(#[from] egovox_geom::GeomError),
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
 }
 
-/// A rigid transform `x -> r x + t` in f64 (kept as a matrix so that the stored f32 rotations
-/// are used exactly as given, without re-orthonormalisation).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Pose {
-    pub r: Matrix3<f64>,
-    pub t: Vector3<f64>,
-}
-
-impl Pose {
-    /// The identity.
-    pub fn identity() -> Self {
-        Self {
-            r: Matrix3::identity(),
-            t: Vector3::zeros(),
-        }
-    }
-
-    /// From a PoseTW 12-vector: `R` row-major (9) then `t` (3).
-    pub fn from_row12(v: &[f32]) -> Result<Self, LifterError> {
-        if v.len() != 12 {
-            return Err(LifterError::Input(format!(
-                "a pose has 12 values, got {}",
-                v.len()
-            )));
-        }
-        let f = |i: usize| f64::from(v[i]);
-        Ok(Self {
-            r: Matrix3::new(f(0), f(1), f(2), f(3), f(4), f(5), f(6), f(7), f(8)),
-            t: Vector3::new(f(9), f(10), f(11)),
-        })
-    }
-
-    /// The PoseTW 12-vector (`R` row-major then `t`).
-    pub fn to_row12(&self) -> [f64; 12] {
-        let r = &self.r;
-        [
-            r[(0, 0)],
-            r[(0, 1)],
-            r[(0, 2)],
-            r[(1, 0)],
-            r[(1, 1)],
-            r[(1, 2)],
-            r[(2, 0)],
-            r[(2, 1)],
-            r[(2, 2)],
-            self.t.x,
-            self.t.y,
-            self.t.z,
-        ]
-    }
-
-    /// `self * other`.
-    pub fn compose(&self, other: &Pose) -> Pose {
-        Pose {
-            r: self.r * other.r,
-            t: self.r * other.t + self.t,
-        }
-    }
-
-    /// The inverse transform (`R^T`, `-R^T t`).
-    pub fn inverse(&self) -> Pose {
-        let rt = self.r.transpose();
-        Pose {
-            r: rt,
-            t: -(rt * self.t),
-        }
-    }
-
-    /// Applies the transform to a point.
-    pub fn transform(&self, p: &Vector3<f64>) -> Vector3<f64> {
-        self.r * p + self.t
-    }
-}
-
-/// One CameraTW row: size, focal, principal point, valid radius, `T_camera_rig`, Fisheye624
-/// distortion `[k0..k5, p0, p1, s0..s3]`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct CameraTw {
-    pub width: f64,
-    pub height: f64,
-    pub f: [f64; 2],
-    pub c: [f64; 2],
-    pub valid_radius: [f64; 2],
-    pub t_camera_rig: Pose,
-    pub dist: [f64; 12],
-}
-
-impl CameraTw {
-    /// From the 34-value CameraTW layout
-    /// `[w, h, fx, fy, cx, cy, gain, exposure_s, valid_r_x, valid_r_y, T_camera_rig(12), dist(12)]`.
-    pub fn from_row34(v: &[f32]) -> Result<Self, LifterError> {
-        if v.len() != 34 {
-            return Err(LifterError::Input(format!(
-                "a Fisheye624 CameraTW row has 34 values, got {}",
-                v.len()
-            )));
-        }
-        let f = |i: usize| f64::from(v[i]);
-        let mut dist = [0.0; 12];
-        for (k, d) in dist.iter_mut().enumerate() {
-            *d = f(22 + k);
-        }
-        Ok(Self {
-            width: f(0),
-            height: f(1),
-            f: [f(2), f(3)],
-            c: [f(4), f(5)],
-            valid_radius: [f(8), f(9)],
-            t_camera_rig: Pose::from_row12(&v[10..22])?,
-            dist,
-        })
-    }
-
-    /// The camera for an image resized by `(sx, sy)` (reference `CameraTW.scale`):
-    /// f * s, c' = (c + 0.5) * s - 0.5, size and valid radius * s.
-    pub fn scale(&self, sx: f64, sy: f64) -> Self {
-        Self {
-            width: self.width * sx,
-            height: self.height * sy,
-            f: [self.f[0] * sx, self.f[1] * sy],
-            c: [(self.c[0] + 0.5) * sx - 0.5, (self.c[1] + 0.5) * sy - 0.5],
-            valid_radius: [self.valid_radius[0] * sx, self.valid_radius[1] * sy],
-            t_camera_rig: self.t_camera_rig,
-            dist: self.dist,
-        }
-    }
-
-    /// Fisheye624 projection of a camera-frame point (reference `fisheye624_project`, including
-    /// its guards against z = 0 and a, b = 0).
-    pub fn project(&self, p: &Vector3<f64>) -> [f64; 2] {
-        const EPS: f64 = 1e-9;
-        let sign_plus = |x: f64| if x < 0.0 { -1.0 } else { 1.0 };
-        let z = if p.z.abs() < EPS {
-            EPS * sign_plus(p.z)
-        } else {
-            p.z
-        };
-        let guard = |x: f64| if x.abs() < EPS { EPS * sign_plus(x) } else { x };
-        let a = guard(p.x / z);
-        let b = guard(p.y / z);
-        let r = a.hypot(b);
-        let th = r.atan();
-        let (ca, cb) = if r < EPS { (1.0, 1.0) } else { (a / r, b / r) };
-        let th2 = th * th;
-        let mut th_k = th;
-        let mut pow = th * th2;
-        for k in &self.dist[..6] {
-            th_k += k * pow;
-            pow *= th2;
-        }
-        let (xr, yr) = (th_k * ca, th_k * cb);
-        let [p0, p1, s0, s1, s2, s3] = [
-            self.dist[6],
-            self.dist[7],
-            self.dist[8],
-            self.dist[9],
-            self.dist[10],
-            self.dist[11],
-        ];
-        let rd2 = xr * xr + yr * yr;
-        let rd4 = rd2 * rd2;
-        let u = xr + ((2.0 * xr * xr + rd2) * p0 + 2.0 * xr * yr * p1) + (s0 * rd2 + s1 * rd4);
-        let v = yr + ((2.0 * yr * yr + rd2) * p1 + 2.0 * xr * yr * p0) + (s2 * rd2 + s3 * rd4);
-        [u * self.f[0] + self.c[0], v * self.f[1] + self.c[1]]
-    }
-
-    /// Reference validity of a projection: `0 <= u <= W-1`, `0 <= v <= H-1`, strictly inside
-    /// the valid radius (per axis), and the point in front of the camera.
-    pub fn is_valid(&self, uv: [f64; 2], z: f64) -> bool {
-        let in_image =
-            uv[0] >= 0.0 && uv[0] <= self.width - 1.0 && uv[1] >= 0.0 && uv[1] <= self.height - 1.0;
-        let du = (uv[0] - self.c[0]) / self.valid_radius[0];
-        let dv = (uv[1] - self.c[1]) / self.valid_radius[1];
-        in_image && du.hypot(dv) < 1.0 && z > 0.0
-    }
-}
-
 /// The released EVL voxel pose: gravity aligned (z up, y = horizontal camera forward, x right)
 /// at the camera centre of `t_world_cam`.
-pub fn voxel_pose(t_world_cam: &Pose) -> Result<Pose, LifterError> {
-    let m = t_world_cam.r;
-    let t = t_world_cam.t;
-    let rows = [
-        [m[(0, 0)], m[(0, 1)], m[(0, 2)], t.x],
-        [m[(1, 0)], m[(1, 1)], m[(1, 2)], t.y],
-        [m[(2, 0)], m[(2, 1)], m[(2, 2)], t.z],
-    ];
-    let se3 = egovox_geom::se3_from_matrix3x4(&rows)?;
+pub fn voxel_pose(t_world_cam: &PoseTw) -> Result<PoseTw, LifterError> {
+    let se3 = t_world_cam.to_se3()?;
     let v = egovox_geom::gravity_aligned_t_world_voxel_default(&se3);
-    Ok(Pose {
-        r: v.rotation.to_rotation_matrix().into_inner(),
-        t: v.translation.vector,
-    })
+    Ok(PoseTw::from_se3(&v))
 }
 
 /// Voxel-centre coordinates along one axis: `linspace(min + d/2, max - d/2, n)`.
@@ -234,9 +48,9 @@ pub struct LifterInput<'a> {
     /// One camera per frame, at the image resolution.
     pub cams: &'a [CameraTw],
     /// `T_world_snippet`.
-    pub t_world_snippet: Pose,
+    pub t_world_snippet: PoseTw,
     /// `T_snippet_rig` per frame.
-    pub ts_snippet_rig: &'a [Pose],
+    pub ts_snippet_rig: &'a [PoseTw],
     /// World points per frame; rows with any NaN are padding.
     pub points_world: &'a [Vec<[f32; 3]>],
 }
@@ -255,9 +69,9 @@ pub struct LifterOutput {
     pub point_mask: Tensor,
     pub free_mask: Tensor,
     /// `T_world_voxel`.
-    pub t_world_voxel: Pose,
+    pub t_world_voxel: PoseTw,
     /// `T_world_rig` per frame.
-    pub ts_world_rig: Vec<Pose>,
+    pub ts_world_rig: Vec<PoseTw>,
     /// Voxel centres in the world frame `(D*H*W, 3)`, (d, h, w) row-major.
     pub pts_world: Tensor,
 }
@@ -310,7 +124,7 @@ impl Lifter {
     /// Projects every voxel centre into a frame and prepares the 4 bilinear taps.
     fn frame_samples(
         cam: &CameraTw,
-        t_cam_world: &Pose,
+        t_cam_world: &PoseTw,
         centres_world: &[Vector3<f64>],
         hf: usize,
         wf: usize,
@@ -374,7 +188,7 @@ impl Lifter {
 
     /// Binary occupancy of the semi-dense points of all frames (NaN rows dropped, de-duplicated
     /// as `torch.unique(dim=0)`; the mask is 1 where a voxel holds at least one point).
-    pub fn point_mask(&self, points_world: &[Vec<[f32; 3]>], t_voxel_world: &Pose) -> Vec<f32> {
+    pub fn point_mask(&self, points_world: &[Vec<[f32; 3]>], t_voxel_world: &PoseTw) -> Vec<f32> {
         let n: usize = self.cfg.voxel_size_dhw.iter().product();
         let mut all: Vec<[u32; 3]> = points_world
             .iter()
@@ -442,8 +256,8 @@ impl Lifter {
     pub fn free_mask(
         &self,
         points_world: &[Vec<[f32; 3]>],
-        ts_world_cam: &[Pose],
-        t_voxel_world: &Pose,
+        ts_world_cam: &[PoseTw],
+        t_voxel_world: &PoseTw,
     ) -> Vec<f32> {
         let n: usize = self.cfg.voxel_size_dhw.iter().product();
         let mut mask = vec![0f32; n];
@@ -517,12 +331,12 @@ impl Lifter {
         let [nd, nh, nw] = self.cfg.voxel_size_dhw;
         let nvox = nd * nh * nw;
 
-        let ts_world_rig: Vec<Pose> = input
+        let ts_world_rig: Vec<PoseTw> = input
             .ts_snippet_rig
             .iter()
             .map(|p| input.t_world_snippet.compose(p))
             .collect();
-        let ts_world_cam: Vec<Pose> = ts_world_rig
+        let ts_world_cam: Vec<PoseTw> = ts_world_rig
             .iter()
             .zip(input.cams)
             .map(|(wr, cam)| wr.compose(&cam.t_camera_rig.inverse()))
@@ -605,8 +419,8 @@ impl Lifter {
 /// `points/p3s_world (T, N, 3)`), batch dimension removed.
 pub struct SnippetGeometry {
     pub cams: Vec<CameraTw>,
-    pub t_world_snippet: Pose,
-    pub ts_snippet_rig: Vec<Pose>,
+    pub t_world_snippet: PoseTw,
+    pub ts_snippet_rig: Vec<PoseTw>,
     pub points_world: Vec<Vec<[f32; 3]>>,
 }
 
@@ -634,7 +448,7 @@ impl SnippetGeometry {
             .to_vec1()?;
         let ts_snippet_rig = rows(t_snippet_rig)?
             .iter()
-            .map(|r| Pose::from_row12(r))
+            .map(|r| PoseTw::from_row12(r))
             .collect::<Result<Vec<_>, _>>()?;
         let (t, n, three) = points_world.dims3()?;
         if three != 3 {
@@ -657,7 +471,7 @@ impl SnippetGeometry {
             .collect();
         Ok(Self {
             cams,
-            t_world_snippet: Pose::from_row12(&tws)?,
+            t_world_snippet: PoseTw::from_row12(&tws)?,
             ts_snippet_rig,
             points_world,
         })

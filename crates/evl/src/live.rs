@@ -13,9 +13,9 @@
 use std::collections::VecDeque;
 
 use candle_core::{Device, Tensor};
-use egovox_geom::{CameraCalibration, Se3};
+use egovox_geom::{CameraCalibration, CameraTw, PoseTw, Se3};
 
-use crate::snippet::{Snippet, StreamSnippet, VoxelGrid, camera_tw, pose_from_se3};
+use crate::snippet::{Snippet, StreamSnippet, VoxelGrid};
 use egovox_geom::Stream;
 
 /// Why an input was refused or no snippet can be built.
@@ -142,9 +142,11 @@ impl SnippetWindow {
                 detail: format!("pixel value {v} outside [0, 1]"),
             });
         }
-        camera_tw(&frame.calibration, stream).map_err(|e| LiveError::BadFrame {
-            stream: name.clone(),
-            detail: e.to_string(),
+        CameraTw::from_calibration(&frame.calibration, stream).map_err(|e| {
+            LiveError::BadFrame {
+                stream: name.clone(),
+                detail: e.to_string(),
+            }
         })?;
         let Some((_, q)) = self.frames.iter_mut().find(|(s, _)| *s == stream) else {
             return Err(LiveError::UnknownStream(name));
@@ -250,7 +252,7 @@ impl SnippetWindow {
         let times: Vec<i64> = anchor.iter().map(|f| f.time_ns).collect();
         let ts_world_rig: Vec<_> = anchor
             .iter()
-            .map(|f| pose_from_se3(&f.t_world_device))
+            .map(|f| PoseTw::from_se3(&f.t_world_device))
             .collect();
         let t_world_snippet = ts_world_rig[0];
         let t_snippet_world = t_world_snippet.inverse();
@@ -283,7 +285,7 @@ impl SnippetWindow {
                     s.name()
                 )));
             }
-            let tw = camera_tw(&cal, s).map_err(|e| LiveError::BadFrame {
+            let tw = CameraTw::from_calibration(&cal, s).map_err(|e| LiveError::BadFrame {
                 stream: s.name().into(),
                 detail: e.to_string(),
             })?;
@@ -440,7 +442,7 @@ pub fn grid_spec(grid: &VoxelGrid) -> Result<egovox_geom::VoxelGridSpec, LiveErr
 pub fn voxel_grid(spec: &egovox_geom::VoxelGridSpec) -> VoxelGrid {
     let (lo, hi) = (spec.extent_min, spec.extent_max);
     VoxelGrid {
-        t_world_voxel: pose_from_se3(&spec.t_world_voxel),
+        t_world_voxel: PoseTw::from_se3(&spec.t_world_voxel),
         dims_dhw: [spec.dims[2], spec.dims[1], spec.dims[0]],
         extent: [lo.x, hi.x, lo.y, hi.y, lo.z, hi.z],
     }

@@ -20,7 +20,7 @@ use candle_nn::var_builder::SimpleBackend;
 use crate::config::{EncoderConfig, EvlConfig, UpsamplerConfig};
 use crate::cpu::{HeadSet, InputAblation, LiftedVolume, StageTimes};
 use crate::dpt::Dpt;
-use crate::lifter::{CameraTw, Lifter, LifterInput, Pose};
+use crate::lifter::{Lifter, LifterInput};
 use crate::net3d::{
     Evl3d, HeadsOutput, NeckOutput, Net3dConfig, ObbDetections, simple_nms3d, voxel_to_obbs,
 };
@@ -28,6 +28,7 @@ use crate::snippet::{Snippet, VoxelGrid};
 use crate::vit::DinoV2;
 use crate::weights::{TensorSpec, WeightStore};
 use egovox_geom::Stream;
+use egovox_geom::{CameraTw, PoseTw};
 
 /// Where the DINOv2 weights sit in the released state_dict.
 pub const VIT_PREFIX: &str = "backbone2d.image_tokenizer.model.model";
@@ -165,8 +166,8 @@ pub struct ReleasedInput<'a> {
     /// `(T, 3, H, W)` f32 in [0, 1], sensor orientation.
     pub images: &'a Tensor,
     pub cams: &'a [CameraTw],
-    pub t_world_snippet: Pose,
-    pub ts_snippet_rig: &'a [Pose],
+    pub t_world_snippet: PoseTw,
+    pub ts_snippet_rig: &'a [PoseTw],
     /// World points per frame; rows with a NaN are padding.
     pub points_world: &'a [Vec<[f32; 3]>],
 }

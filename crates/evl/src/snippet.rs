@@ -2,7 +2,7 @@
 //!
 //! A [`Snippet`] holds, per stream, images `(T, C, H, W)` f32 in [0, 1] (RGB 3 channels, SLAM 1)
 //! and one [`CameraTw`] per frame; `T_world_snippet` (the first frame's rig, as in the
-//! reference) and `T_snippet_rig` per frame as lifter [`Pose`]s; the world points observed at
+//! reference) and `T_snippet_rig` per frame as [`PoseTw`]s; the world points observed at
 //! each frame (EFM3D-filtered, most certain first, at most N); the GT boxes visible in any frame
 //! (empty live); and the RGB ray-distance depth in metres `(T, H, W)` when there is one. The rig
 //! is the device frame (left SLAM camera). [`VoxelGrid`] is the grid a snippet is lifted into.
@@ -10,11 +10,11 @@
 //! from scene folders.
 
 use candle_core::Tensor;
-use egovox_geom::{CameraCalibration, CameraModelKind, Obb, Se3, Stream};
+use egovox_geom::{CameraCalibration, CameraTw, Obb, PoseTw, Stream};
 use nalgebra::{Rotation3, Vector3};
 
 use crate::config::LifterConfig;
-use crate::lifter::{CameraTw, LifterError, LifterInput, Pose, voxel_pose};
+use crate::lifter::{LifterError, LifterInput, voxel_pose};
 
 /// Why a snippet cannot be used as asked.
 #[derive(Debug, thiserror::Error)]
@@ -65,9 +65,9 @@ pub struct Snippet {
     pub frames: Vec<usize>,
     pub times_ns: Vec<i64>,
     /// `T_world_snippet` = `T_world_rig` of the first frame.
-    pub t_world_snippet: Pose,
+    pub t_world_snippet: PoseTw,
     /// `T_snippet_rig` per frame (shared by all streams: they are captured together).
-    pub ts_snippet_rig: Vec<Pose>,
+    pub ts_snippet_rig: Vec<PoseTw>,
     pub streams: Vec<StreamSnippet>,
     /// World points observed at each frame, most certain first.
     pub points_world: Vec<Vec<[f32; 3]>>,
@@ -77,49 +77,6 @@ pub struct Snippet {
     pub depth: Option<Tensor>,
     /// The RGB calibration (of the depth maps and of the voxel anchor), when the scene has RGB.
     pub rgb_calibration: Option<CameraCalibration>,
-}
-
-/// The lifter pose of an SE(3) transform.
-pub fn pose_from_se3(t: &Se3) -> Pose {
-    Pose {
-        r: t.rotation.to_rotation_matrix().into_inner(),
-        t: t.translation.vector,
-    }
-}
-
-/// The CameraTW of a Fisheye624 calibration: `T_camera_rig` = `T_camera_device`; the valid
-/// radius is the calibration's (the images are black outside it), or EFM3D's convention
-/// (RGB 760/1408 x width, SLAM 0.5 x width) when the calibration has none.
-pub fn camera_tw(cal: &CameraCalibration, stream: Stream) -> Result<CameraTw, SnippetError> {
-    if cal.kind != CameraModelKind::Fisheye624 || cal.params.len() != 15 {
-        return Err(SnippetError::Request(format!(
-            "camera `{}`: EVL needs a Fisheye624 calibration, got {} with {} parameters",
-            cal.label,
-            cal.kind.name(),
-            cal.params.len()
-        )));
-    }
-    let p = &cal.params;
-    let (w, h) = (f64::from(cal.width), f64::from(cal.height));
-    let r = if cal.valid_radius > 0.0 {
-        cal.valid_radius
-    } else {
-        match stream {
-            Stream::Rgb => 760.0 / 1408.0 * w,
-            Stream::SlamLeft | Stream::SlamRight => 0.5 * w,
-        }
-    };
-    let mut dist = [0.0; 12];
-    dist.copy_from_slice(&p[3..15]);
-    Ok(CameraTw {
-        width: w,
-        height: h,
-        f: [p[0], p[0]],
-        c: [p[1], p[2]],
-        valid_radius: [r, r],
-        t_camera_rig: pose_from_se3(&cal.t_camera_device()),
-        dist,
-    })
 }
 
 /// A decoded image as planar `C x H x W` f32 in [0, 1] with the stream's channels (RGB 3,
@@ -163,7 +120,7 @@ impl Snippet {
     }
 
     /// `T_world_rig` per frame.
-    pub fn ts_world_rig(&self) -> Vec<Pose> {
+    pub fn ts_world_rig(&self) -> Vec<PoseTw> {
         self.ts_snippet_rig
             .iter()
             .map(|p| self.t_world_snippet.compose(p))
@@ -171,7 +128,7 @@ impl Snippet {
     }
 
     /// `T_world_camera` of a loaded stream at snippet frame `k`.
-    pub fn t_world_camera(&self, stream: Stream, k: usize) -> Option<Pose> {
+    pub fn t_world_camera(&self, stream: Stream, k: usize) -> Option<PoseTw> {
         let s = self.stream(stream)?;
         let cam = s.cams.get(k)?;
         let rig = self.ts_snippet_rig.get(k)?;
@@ -184,8 +141,8 @@ impl Snippet {
 
     /// `T_world_camera` of the RGB camera at every frame (also when RGB images were not
     /// loaded), from the scene's RGB calibration.
-    pub fn ts_world_rgb_camera(&self) -> Option<Vec<Pose>> {
-        let t_rig_cam = pose_from_se3(&self.rgb_calibration.as_ref()?.t_device_camera);
+    pub fn ts_world_rgb_camera(&self) -> Option<Vec<PoseTw>> {
+        let t_rig_cam = PoseTw::from_se3(&self.rgb_calibration.as_ref()?.t_device_camera);
         Some(
             self.ts_world_rig()
                 .iter()
@@ -224,7 +181,7 @@ impl Snippet {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VoxelGrid {
     /// `T_world_voxel`.
-    pub t_world_voxel: Pose,
+    pub t_world_voxel: PoseTw,
     /// Voxels along (D, H, W) = (z, y, x).
     pub dims_dhw: [usize; 3],
     /// `[x_min, x_max, y_min, y_max, z_min, z_max]` in the voxel frame (m).
@@ -233,7 +190,7 @@ pub struct VoxelGrid {
 
 impl VoxelGrid {
     /// A grid at `t_world_voxel` with the lifter's size and extent.
-    pub fn new(t_world_voxel: Pose, cfg: &LifterConfig) -> Self {
+    pub fn new(t_world_voxel: PoseTw, cfg: &LifterConfig) -> Self {
         Self {
             t_world_voxel,
             dims_dhw: cfg.voxel_size_dhw,
@@ -257,7 +214,7 @@ impl VoxelGrid {
     pub fn rotated_about_z(&self, yaw: f64) -> Self {
         let rz = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw).into_inner();
         Self {
-            t_world_voxel: self.t_world_voxel.compose(&Pose {
+            t_world_voxel: self.t_world_voxel.compose(&PoseTw {
                 r: rz,
                 t: Vector3::zeros(),
             }),

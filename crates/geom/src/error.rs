@@ -113,4 +113,24 @@ pub enum GeomError {
         /// Full side lengths [x, y, z].
         size: [f64; 3],
     },
+    /// A flat tensor row with the wrong number of values for its layout.
+    #[error("{what} has {expected} values, got {got}")]
+    Layout {
+        /// The layout (e.g. "a PoseTW row").
+        what: &'static str,
+        /// Values the layout has.
+        expected: usize,
+        /// Values given.
+        got: usize,
+    },
+    /// A camera model this use does not support.
+    #[error("camera '{label}': needs a {} calibration, got {}", needed.name(), kind.name())]
+    UnsupportedModel {
+        /// Camera label.
+        label: String,
+        /// The model given.
+        kind: CameraModelKind,
+        /// The model needed.
+        needed: CameraModelKind,
+    },
 }

@@ -3,7 +3,9 @@
 
 use std::path::{Path, PathBuf};
 
-use egovox_geom::{CameraCalibration, CameraModelKind, GeomError, Se3, se3_from_matrix3x4};
+use egovox_geom::{
+    CameraCalibration, CameraModelKind, CameraTw, GeomError, Se3, se3_from_matrix3x4,
+};
 use nalgebra::{Vector2, Vector3};
 use serde_json::Value;
 
@@ -475,5 +477,66 @@ fn fisheye624_rejects_bad_calibrations() {
     assert_eq!(
         CameraModelKind::from_name("fisheye624"),
         Ok(CameraModelKind::Fisheye624)
+    );
+}
+
+/// efm3d's CameraTW projection (with the reference's guards, as the lifter uses it) is the same
+/// Fisheye624 model: it reproduces the golden pixels, and its validity rule (pixel in
+/// [0, W-1] x [0, H-1], strictly inside the radius, z > 0) accepts no pixel projectaria_tools
+/// rejects for being outside the image or the radius.
+#[test]
+fn camera_tw_projection_matches_golden() {
+    let mut files = 0;
+    for g in load_all() {
+        if g.calib.kind != CameraModelKind::Fisheye624 {
+            continue;
+        }
+        files += 1;
+        let stream =
+            egovox_geom::Stream::from_label(&g.calib.label).unwrap_or(egovox_geom::Stream::Rgb);
+        let cam = CameraTw::from_calibration(&g.calib, stream).unwrap();
+        let (mut n, mut max_e, mut valid) = (0, 0.0f64, 0);
+        for case in &g.cases {
+            let Case::Project {
+                point,
+                pixel_no_checks,
+                ..
+            } = case
+            else {
+                continue;
+            };
+            n += 1;
+            let [u, v] = cam.project(point);
+            let e = px_err(&Vector2::new(u, v), pixel_no_checks);
+            assert!(
+                e <= PROJECT_TOL_PX,
+                "{}: CameraTw::project({point:?}) = [{u}, {v}], golden {pixel_no_checks:?}",
+                g.name
+            );
+            max_e = max_e.max(e);
+            if cam.is_valid([u, v], point.z) {
+                valid += 1;
+                assert!(
+                    g.calib.is_pixel_valid(&Vector2::new(u, v)),
+                    "{}: {point:?} -> [{u}, {v}] valid for the reference, not for projectaria_tools",
+                    g.name
+                );
+            }
+        }
+        assert!(valid > 0, "{}: no case inside the image", g.name);
+        eprintln!(
+            "{}: {n} CameraTw cases ({valid} valid), max |px err| {max_e:.3e}",
+            g.name
+        );
+    }
+    assert!(files >= 4, "only {files} Fisheye624 golden files");
+    let linear = load_all()
+        .into_iter()
+        .find(|g| g.calib.kind == CameraModelKind::Linear)
+        .expect("a Linear golden file");
+    let err = CameraTw::from_calibration(&linear.calib, egovox_geom::Stream::Rgb).unwrap_err();
+    assert!(
+        err.to_string().contains("needs a FISHEYE624 calibration"),
+        "{err}"
     );
 }

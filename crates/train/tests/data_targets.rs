@@ -9,9 +9,8 @@ use std::time::Instant;
 
 use candle_core::{DType, Device, IndexOp, Tensor};
 use egovox_evl::config::EvlConfig;
-use egovox_evl::lifter::Pose;
 use egovox_evl::net3d::{DecodeConfig, voxel_to_obbs};
-use egovox_geom::{Obb, iou_3d};
+use egovox_geom::{Obb, PoseTw, iou_3d};
 use egovox_sim::{SimConfig, SimOutput, simulate};
 use egovox_train::data::{
     Augmentation, GeometricAugment, PhotometricAugment, SceneData, Snippet, Stream, TargetBuilder,
@@ -85,7 +84,7 @@ fn vec1(t: &Tensor) -> Vec<f32> {
         .unwrap()
 }
 
-fn pose_close(a: &Pose, b: &Pose, tol: f64) -> bool {
+fn pose_close(a: &PoseTw, b: &PoseTw, tol: f64) -> bool {
     (a.r - b.r).abs().max() < tol && (a.t - b.t).abs().max() < tol
 }
 
@@ -136,10 +135,10 @@ fn snippet_images_cameras_and_poses_match_the_simulator() {
     }
 
     // snippet frame = first rig; the last RGB camera = trajectory pose * T_device_camera
-    assert!(pose_close(&s.ts_snippet_rig[0], &Pose::identity(), 1e-12));
+    assert!(pose_close(&s.ts_snippet_rig[0], &PoseTw::identity(), 1e-12));
     let sim_cam = out.poses[END_FRAME] * out.calibrations[0].t_device_camera;
     let cam = s.t_world_camera(Stream::Rgb, 9).expect("camera");
-    let expect = Pose {
+    let expect = PoseTw {
         r: sim_cam.rotation.to_rotation_matrix().into_inner(),
         t: sim_cam.translation.vector,
     };

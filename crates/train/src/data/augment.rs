@@ -17,8 +17,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::{DataError, Stream};
-use egovox_evl::lifter::Pose;
 use egovox_evl::snippet::Snippet;
+use egovox_geom::PoseTw;
 
 /// Ranges of the photometric draws.
 #[derive(Debug, Clone, PartialEq)]
@@ -102,7 +102,7 @@ pub struct Augmentation {
 #[derive(Debug, Clone, PartialEq)]
 pub struct AugmentRecord {
     /// `T_aug`: new world = `T_aug` * old world.
-    pub t_aug: Pose,
+    pub t_aug: PoseTw,
     pub world_yaw: f64,
     /// Apply with [`super::VoxelGrid::rotated_about_z`].
     pub voxel_yaw: f64,
@@ -154,7 +154,7 @@ impl Augmentation {
     pub fn apply(&self, snippet: &mut Snippet, sample_id: u64) -> Result<AugmentRecord, DataError> {
         let mut rng = ChaCha8Rng::seed_from_u64(mix(self.seed, sample_id));
         let mut rec = AugmentRecord {
-            t_aug: Pose::identity(),
+            t_aug: PoseTw::identity(),
             world_yaw: 0.0,
             voxel_yaw: 0.0,
             photometric: Vec::new(),
@@ -163,7 +163,7 @@ impl Augmentation {
             rec.world_yaw = sym(&mut rng, g.max_world_yaw);
             let t = Vector3::from_fn(|k, _| sym(&mut rng, g.max_translation_m[k]));
             rec.voxel_yaw = sym(&mut rng, g.max_voxel_yaw);
-            rec.t_aug = Pose {
+            rec.t_aug = PoseTw {
                 r: Rotation3::from_axis_angle(&Vector3::z_axis(), rec.world_yaw).into_inner(),
                 t,
             };
@@ -187,7 +187,7 @@ impl Augmentation {
 
 /// Moves the world by `t_aug` (a rotation about z and a translation): world poses, points and
 /// boxes; everything relative to the rig is unchanged.
-pub fn transform_world(snippet: &mut Snippet, t_aug: &Pose) {
+pub fn transform_world(snippet: &mut Snippet, t_aug: &PoseTw) {
     snippet.t_world_snippet = t_aug.compose(&snippet.t_world_snippet);
     for pts in &mut snippet.points_world {
         for p in pts.iter_mut() {

@@ -27,7 +27,6 @@ pub use targets::{
 // The snippet types of the model crate, which every part of this one builds or reads.
 pub use egovox_evl::snippet::{
     DEFAULT_MAX_POINTS_PER_FRAME, SceneBox, Snippet, SnippetError, StreamSnippet, VoxelGrid,
-    camera_tw, pose_from_se3,
 };
 
 pub use egovox_geom::Stream;

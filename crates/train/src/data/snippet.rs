@@ -8,13 +8,10 @@
 use std::path::Path;
 
 use candle_core::{Device, Tensor};
-use egovox_geom::CameraCalibration;
+use egovox_geom::{CameraCalibration, CameraTw, PoseTw};
 use rayon::prelude::*;
 
-use egovox_evl::lifter::Pose;
-use egovox_evl::snippet::{
-    DEFAULT_MAX_POINTS_PER_FRAME, Snippet, StreamSnippet, camera_tw, planar_f32, pose_from_se3,
-};
+use egovox_evl::snippet::{DEFAULT_MAX_POINTS_PER_FRAME, Snippet, StreamSnippet, planar_f32};
 
 use super::scene::{SceneCamera, SceneData};
 use super::{DataError, Stream};
@@ -142,9 +139,9 @@ impl SceneData {
         }
         let frames: Vec<usize> = (end_frame + 1 - opts.t_frames..=end_frame).collect();
         let t = frames.len();
-        let ts_world_rig: Vec<Pose> = frames
+        let ts_world_rig: Vec<PoseTw> = frames
             .iter()
-            .map(|&f| pose_from_se3(&self.ts_world_device[f]))
+            .map(|&f| PoseTw::from_se3(&self.ts_world_device[f]))
             .collect();
         let t_world_snippet = ts_world_rig[0];
         let t_snippet_world = t_world_snippet.inverse();
@@ -226,7 +223,7 @@ fn first_error_in_order<T>(per_frame: Vec<Result<T, DataError>>) -> Result<Vec<T
 
 fn load_stream(cam: &SceneCamera, frames: &[usize]) -> Result<StreamSnippet, DataError> {
     let cal = &cam.calibration;
-    let tw = camera_tw(cal, cam.stream)?;
+    let tw = CameraTw::from_calibration(cal, cam.stream)?;
     let planes = frames
         .par_iter()
         .map(|&f| read_image(&cam.image_path(f), cam.stream, cal))

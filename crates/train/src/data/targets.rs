@@ -13,13 +13,12 @@ use std::f64::consts::{FRAC_PI_2, PI};
 use std::sync::{Arc, Mutex};
 
 use candle_core::{Device, Tensor};
-use egovox_geom::{CameraCalibration, Obb, Se3};
+use egovox_geom::{CameraCalibration, Obb, PoseTw, Se3};
 use nalgebra::{Matrix3, Translation3, UnitQuaternion, Vector2, Vector3};
 use rayon::prelude::*;
 
 use super::DataError;
 use egovox_evl::config::EvlConfig;
-use egovox_evl::lifter::Pose;
 use egovox_evl::snippet::{Snippet, VoxelGrid};
 
 /// How a box's yaw about the voxel z axis is reduced by its symmetries.
@@ -328,10 +327,10 @@ impl TargetBuilder {
     fn occupancy_codes(
         &self,
         grid: &VoxelGrid,
-        t_voxel_world: &Pose,
+        t_voxel_world: &PoseTw,
         depth: &Tensor,
         cal: &CameraCalibration,
-        ts_world_cam: &[Pose],
+        ts_world_cam: &[PoseTw],
     ) -> Result<Vec<u8>, DataError> {
         let (t, h, w) = depth.dims3()?;
         if (w, h) != (cal.width as usize, cal.height as usize) || t != ts_world_cam.len() {
@@ -390,7 +389,7 @@ pub fn voxel_boxes_of(snippet: &Snippet, grid: &VoxelGrid) -> Vec<VoxelBox> {
 fn voxel_boxes(
     snippet: &Snippet,
     grid: &VoxelGrid,
-    t_voxel_world: &Pose,
+    t_voxel_world: &PoseTw,
     conv: YawConvention,
 ) -> Vec<VoxelBox> {
     let t_vw = Se3::from_parts(
@@ -527,7 +526,7 @@ mod tests {
 
     fn grid(n: usize) -> VoxelGrid {
         VoxelGrid {
-            t_world_voxel: Pose::identity(),
+            t_world_voxel: PoseTw::identity(),
             dims_dhw: [n, n, n],
             extent: [-2.0, 2.0, 0.0, 4.0, -2.0, 2.0],
         }
