@@ -403,6 +403,69 @@ struct Placer {
 }
 
 impl Placer {
+    /// The placer of an unfurnished scene: walls and door keep-outs block, free space is the
+    /// rooms' interiors (less the body radius) joined by the door passages.
+    fn new(rooms: &[Room], doors: &[Door], prims: &[BoxPrim], height: f64) -> Self {
+        let t = WALL_THICKNESS_M;
+        let interiors: Vec<([f64; 2], [f64; 2])> =
+            rooms.iter().map(|r| r.interior(BODY_RADIUS_M)).collect();
+        let passages: Vec<Passage> = doors
+            .iter()
+            .map(|d| {
+                let along = d.width / 2.0 - BODY_RADIUS_M;
+                let across = t / 2.0 + BODY_RADIUS_M + 0.05;
+                let (ex, ey) = if d.along_x {
+                    (along, across)
+                } else {
+                    (across, along)
+                };
+                Passage {
+                    lo: [d.center[0] - ex, d.center[1] - ey],
+                    hi: [d.center[0] + ex, d.center[1] + ey],
+                }
+            })
+            .collect();
+        let free = FreeGrid::new(&interiors, &passages, GRID_RES_M);
+        let mut room_cells = vec![0usize; rooms.len()];
+        for &r in &free.room {
+            if r >= 0 {
+                room_cells[r as usize] += 1;
+            }
+        }
+        let passage_cells: Vec<usize> = doors
+            .iter()
+            .filter_map(|d| {
+                free.cell_of(d.center[0], d.center[1])
+                    .map(|(i, j)| j * free.nx + i)
+            })
+            .collect();
+        let mut blockers: Vec<Obb> = prims
+            .iter()
+            .filter(|p| p.kind == SurfaceKind::Wall)
+            .map(BoxPrim::obb)
+            .collect();
+        for d in doors {
+            // Keep-out: the opening and 0.9 m on both sides, full height.
+            let (sx, sy) = if d.along_x {
+                (d.width + 0.4, 1.8 + t)
+            } else {
+                (1.8 + t, d.width + 0.4)
+            };
+            blockers.push(Obb::from_center_size_yaw(
+                Vector3::new(d.center[0], d.center[1], height / 2.0),
+                Vector3::new(sx, sy, height),
+                0.0,
+            ));
+        }
+        Placer {
+            blockers,
+            objects: Vec::new(),
+            free,
+            room_min_cells: room_cells.iter().map(|&c| (c / 4).clamp(1, 25)).collect(),
+            passage_cells,
+        }
+    }
+
     fn collides(&self, obb: &Obb, margin: f64) -> bool {
         let big = inflate(obb, margin, margin, 0.0);
         self.blockers.iter().any(|b| intersects(&big, b))
@@ -430,7 +493,29 @@ impl Placer {
     }
 }
 
-/// Generates the scene of `seed` (deterministic).
+/// A door before it is placed in metres: its wall, centre along the wall, width and height
+/// (cm).
+#[derive(Debug, Clone, Copy)]
+struct DoorSpec {
+    wall: usize,
+    centre: i32,
+    width: i32,
+    height: i32,
+}
+
+/// A window on a wall: its wall, the point of the wall line it faces, centre height, width,
+/// height and its index among the placed objects.
+struct WindowSpec {
+    wall: usize,
+    line: [f64; 2],
+    zc: f64,
+    width: f64,
+    height: f64,
+    object: usize,
+}
+
+/// Generates the scene of `seed` (deterministic): rooms and their doors from one random stream,
+/// then windows and furniture from another, placed in free space that stays connected.
 pub fn generate_scene(seed: u64) -> Result<Scene, SimError> {
     let mut rng = ChaCha8Rng::seed_from_u64(hash_words(&[seed, 0x5ce9e]));
     let n_rooms = match rng.random_range(0..100) {
@@ -441,11 +526,71 @@ pub fn generate_scene(seed: u64) -> Result<Scene, SimError> {
     };
     let h_cm = rng.random_range(250..=300);
     let height = cm(h_cm);
-    let t = WALL_THICKNESS_M;
     let (rooms_cm, pairs) = layout_rooms(&mut rng, n_rooms);
     let walls_cm = build_walls(&rooms_cm);
+    let (rooms, paints) = make_rooms(&mut rng, &rooms_cm, height);
+    let door_specs = place_doors(&mut rng, &walls_cm, pairs, h_cm);
+    if rooms.len() > 1 && door_specs.len() < rooms.len() - 1 {
+        return Err(SimError::Generate {
+            seed,
+            message: format!(
+                "{} rooms but only {} doors could be placed",
+                rooms.len(),
+                door_specs.len()
+            ),
+        });
+    }
+    let mut prims: Vec<BoxPrim> = Vec::new();
+    let walls = build_wall_prims(
+        &mut rng,
+        &walls_cm,
+        &rooms_cm,
+        &paints,
+        &door_specs,
+        height,
+        &mut prims,
+    );
+    let doors = make_doors(&door_specs, &walls_cm);
+    build_floors_and_ceilings(&mut rng, &rooms, height, &mut prims);
 
-    // Rooms with kind, lights and paint.
+    let mut placer = Placer::new(&rooms, &doors, &prims, height);
+    let mut orng = ChaCha8Rng::seed_from_u64(hash_words(&[seed, 0x0b1ec7]));
+    let windows = place_windows(&mut orng, &mut placer, &walls_cm, &rooms_cm, height);
+    for (ri, r) in rooms.iter().enumerate() {
+        furnish_room(&mut orng, &mut placer, r, ri, height);
+    }
+    let objects = object_prims(seed, &placer, &mut prims)?;
+    let windows = windows
+        .into_iter()
+        .map(|w| WindowOpening {
+            id: w.object as u32 + 1,
+            wall: w.wall as u32,
+            center: [w.line[0], w.line[1], w.zc],
+            width: w.width,
+            height: w.height,
+        })
+        .collect();
+    let bvh = Bvh::new(prims.iter().map(BoxPrim::fast).collect());
+    Ok(Scene {
+        seed,
+        ceiling_height: height,
+        rooms,
+        walls,
+        doors,
+        windows,
+        objects,
+        prims,
+        bvh,
+        free: placer.free,
+    })
+}
+
+/// The rooms in metres with their kind and lights, and each room's wall paint.
+fn make_rooms(
+    rng: &mut ChaCha8Rng,
+    rooms_cm: &[RoomCm],
+    height: f64,
+) -> (Vec<Room>, Vec<[f32; 3]>) {
     let kinds = [
         RoomKind::Living,
         RoomKind::Bedroom,
@@ -454,8 +599,8 @@ pub fn generate_scene(seed: u64) -> Result<Scene, SimError> {
     ];
     let mut rooms = Vec::new();
     let mut paints = Vec::new();
-    for r in &rooms_cm {
-        let room = Room {
+    for r in rooms_cm {
+        let mut room = Room {
             x0: cm(r.x0),
             y0: cm(r.y0),
             x1: cm(r.x1),
@@ -464,7 +609,6 @@ pub fn generate_scene(seed: u64) -> Result<Scene, SimError> {
             lights: Vec::new(),
         };
         let n_lights = if room.area() > 14.0 { 2 } else { 1 };
-        let mut room = room;
         for k in 0..n_lights {
             let (lo, hi) = room.interior(0.6);
             let fx = if n_lights == 1 {
@@ -483,15 +627,24 @@ pub fn generate_scene(seed: u64) -> Result<Scene, SimError> {
                 intensity: rng.random_range(0.9..1.3),
             });
         }
-        paints.push(random_color_in(&mut rng, 0.03..0.25, 0.6..0.9));
+        paints.push(random_color_in(rng, 0.03..0.25, 0.6..0.9));
         rooms.push(room);
     }
+    (rooms, paints)
+}
 
-    // Doors: one per (parent, child) pair on their longest shared wall, sometimes one more
-    // between rooms that touch by chance.
-    let mut door_specs: Vec<(usize, i32, i32, i32)> = Vec::new(); // wall, centre, width, height (cm)
-    let mut want: Vec<(usize, usize)> = pairs.clone();
-    for w in &walls_cm {
+/// Doors: one per (parent, child) pair of the layout on their longest shared wall, sometimes one
+/// more between rooms that touch by chance; at most one per wall. Pairs without room for a door
+/// get none (the caller checks that the rooms stay connected).
+fn place_doors(
+    rng: &mut ChaCha8Rng,
+    walls_cm: &[WallCm],
+    pairs: Vec<(usize, usize)>,
+    h_cm: i32,
+) -> Vec<DoorSpec> {
+    let mut doors: Vec<DoorSpec> = Vec::new();
+    let mut want = pairs;
+    for w in walls_cm {
         if w.rooms.len() == 2 {
             let pair = (w.rooms[0], w.rooms[1]);
             let known = want.iter().any(|&(a, b)| (a.min(b), a.max(b)) == pair);
@@ -510,7 +663,7 @@ pub fn generate_scene(seed: u64) -> Result<Scene, SimError> {
         let Some((wi, w)) = best else {
             continue;
         };
-        if door_specs.iter().any(|d| d.0 == wi) {
+        if doors.iter().any(|d| d.wall == wi) {
             continue;
         }
         let width = rng.random_range(9..=11) * 10;
@@ -521,20 +674,28 @@ pub fn generate_scene(seed: u64) -> Result<Scene, SimError> {
         }
         let centre = rng.random_range(lo..=hi);
         let dh = rng.random_range(200..=210).min(h_cm - 20);
-        door_specs.push((wi, centre, width, dh));
-    }
-    if rooms.len() > 1 && door_specs.len() < rooms.len() - 1 {
-        return Err(SimError::Generate {
-            seed,
-            message: format!(
-                "{} rooms but only {} doors could be placed",
-                rooms.len(),
-                door_specs.len()
-            ),
+        doors.push(DoorSpec {
+            wall: wi,
+            centre,
+            width,
+            height: dh,
         });
     }
+    doors
+}
 
-    let mut prims: Vec<BoxPrim> = Vec::new();
+/// The walls, and their boxes into `prims`: each wall in pieces around its door openings,
+/// painted on each side in the colour of the room there.
+fn build_wall_prims(
+    rng: &mut ChaCha8Rng,
+    walls_cm: &[WallCm],
+    rooms_cm: &[RoomCm],
+    paints: &[[f32; 3]],
+    doors: &[DoorSpec],
+    height: f64,
+    prims: &mut Vec<BoxPrim>,
+) -> Vec<Wall> {
+    let t = WALL_THICKNESS_M;
     let mut walls = Vec::new();
     for (wi, w) in walls_cm.iter().enumerate() {
         let (a, b) = if w.along_x {
@@ -568,26 +729,23 @@ pub fn generate_scene(seed: u64) -> Result<Scene, SimError> {
             other: room_on(false).map_or(fallback, |r| paints[r]),
             seed: rng.random(),
         };
-        let ext_lo = if extend_end(&walls_cm, w, w.lo) {
-            t / 2.0
-        } else {
-            0.0
+        let ext = |at: i32| {
+            if extend_end(walls_cm, w, at) {
+                t / 2.0
+            } else {
+                0.0
+            }
         };
-        let ext_hi = if extend_end(&walls_cm, w, w.hi) {
-            t / 2.0
-        } else {
-            0.0
-        };
-        let mut doors_here: Vec<&(usize, i32, i32, i32)> =
-            door_specs.iter().filter(|d| d.0 == wi).collect();
-        doors_here.sort_by_key(|d| d.1);
+        let (ext_lo, ext_hi) = (ext(w.lo), ext(w.hi));
+        let mut doors_here: Vec<&DoorSpec> = doors.iter().filter(|d| d.wall == wi).collect();
+        doors_here.sort_by_key(|d| d.centre);
         // Pieces along the wall coordinate u: (u0, u1, z0, z1).
         let mut pieces = Vec::new();
         let mut start = cm(w.lo) - ext_lo;
         for d in doors_here {
-            let (d0, d1) = (cm(d.1 - d.2 / 2), cm(d.1 + d.2 / 2));
+            let (d0, d1) = (cm(d.centre - d.width / 2), cm(d.centre + d.width / 2));
             pieces.push((start, d0, 0.0, height));
-            pieces.push((d0, d1, cm(d.3), height));
+            pieces.push((d0, d1, cm(d.height), height));
             start = d1;
         }
         pieces.push((start, cm(w.hi) + ext_hi, 0.0, height));
@@ -615,40 +773,54 @@ pub fn generate_scene(seed: u64) -> Result<Scene, SimError> {
             });
         }
     }
-    let doors: Vec<Door> = door_specs
+    walls
+}
+
+/// The doors in metres.
+fn make_doors(specs: &[DoorSpec], walls_cm: &[WallCm]) -> Vec<Door> {
+    specs
         .iter()
         .enumerate()
-        .map(|(k, &(wi, c, width, dh))| {
-            let w = &walls_cm[wi];
+        .map(|(k, d)| {
+            let w = &walls_cm[d.wall];
             let (x, y) = if w.along_x {
-                (cm(c), cm(w.c))
+                (cm(d.centre), cm(w.c))
             } else {
-                (cm(w.c), cm(c))
+                (cm(w.c), cm(d.centre))
             };
             Door {
                 id: DOOR_ID_BASE + k as u32,
-                wall: wi as u32,
-                center: [x, y, cm(dh) / 2.0],
-                width: cm(width),
-                height: cm(dh),
+                wall: d.wall as u32,
+                center: [x, y, cm(d.height) / 2.0],
+                width: cm(d.width),
+                height: cm(d.height),
                 rooms: [w.rooms[0], w.rooms[1]],
                 along_x: w.along_x,
             }
         })
-        .collect();
+        .collect()
+}
+
+/// Each room's floor (tiles or planks) and ceiling slab into `prims`.
+fn build_floors_and_ceilings(
+    rng: &mut ChaCha8Rng,
+    rooms: &[Room],
+    height: f64,
+    prims: &mut Vec<BoxPrim>,
+) {
     for (ri, r) in rooms.iter().enumerate() {
         let (cx, cy) = (0.5 * (r.x0 + r.x1), 0.5 * (r.y0 + r.y1));
         let (hx, hy) = (0.5 * (r.x1 - r.x0), 0.5 * (r.y1 - r.y0));
         let floor = if rng.random_bool(0.4) {
             Material::Tiles {
-                color: random_color_in(&mut rng, 0.0..0.3, 0.45..0.85),
+                color: random_color_in(rng, 0.0..0.3, 0.45..0.85),
                 grout: [0.3, 0.3, 0.28],
                 size: rng.random_range(0.3..0.6),
                 seed: rng.random(),
             }
         } else {
             Material::Planks {
-                color: random_color_in(&mut rng, 0.4..0.6, 0.35..0.7),
+                color: random_color_in(rng, 0.4..0.6, 0.35..0.7),
                 width: rng.random_range(0.12..0.2),
                 length: rng.random_range(0.9..1.8),
                 seed: rng.random(),
@@ -674,69 +846,18 @@ pub fn generate_scene(seed: u64) -> Result<Scene, SimError> {
             kind: SurfaceKind::Ceiling,
         });
     }
+}
 
-    // Free space before furniture.
-    let interiors: Vec<([f64; 2], [f64; 2])> =
-        rooms.iter().map(|r| r.interior(BODY_RADIUS_M)).collect();
-    let passages: Vec<Passage> = doors
-        .iter()
-        .map(|d| {
-            let along = d.width / 2.0 - BODY_RADIUS_M;
-            let across = t / 2.0 + BODY_RADIUS_M + 0.05;
-            let (ex, ey) = if d.along_x {
-                (along, across)
-            } else {
-                (across, along)
-            };
-            Passage {
-                lo: [d.center[0] - ex, d.center[1] - ey],
-                hi: [d.center[0] + ex, d.center[1] + ey],
-            }
-        })
-        .collect();
-    let free = FreeGrid::new(&interiors, &passages, GRID_RES_M);
-    let mut room_cells = vec![0usize; rooms.len()];
-    for &r in &free.room {
-        if r >= 0 {
-            room_cells[r as usize] += 1;
-        }
-    }
-    let passage_cells: Vec<usize> = doors
-        .iter()
-        .filter_map(|d| {
-            free.cell_of(d.center[0], d.center[1])
-                .map(|(i, j)| j * free.nx + i)
-        })
-        .collect();
-    let mut blockers: Vec<Obb> = prims
-        .iter()
-        .filter(|p| p.kind == SurfaceKind::Wall)
-        .map(BoxPrim::obb)
-        .collect();
-    for d in &doors {
-        // Keep-out: the opening and 0.9 m on both sides, full height.
-        let (sx, sy) = if d.along_x {
-            (d.width + 0.4, 1.8 + t)
-        } else {
-            (1.8 + t, d.width + 0.4)
-        };
-        blockers.push(Obb::from_center_size_yaw(
-            Vector3::new(d.center[0], d.center[1], height / 2.0),
-            Vector3::new(sx, sy, height),
-            0.0,
-        ));
-    }
-    let mut placer = Placer {
-        blockers,
-        objects: Vec::new(),
-        free,
-        room_min_cells: room_cells.iter().map(|&c| (c / 4).clamp(1, 25)).collect(),
-        passage_cells,
-    };
-
-    let mut orng = ChaCha8Rng::seed_from_u64(hash_words(&[seed, 0x0b1ec7]));
+/// Windows on exterior walls (up to ten tries each), placed as objects.
+fn place_windows(
+    orng: &mut ChaCha8Rng,
+    placer: &mut Placer,
+    walls_cm: &[WallCm],
+    rooms_cm: &[RoomCm],
+    height: f64,
+) -> Vec<WindowSpec> {
+    let t = WALL_THICKNESS_M;
     let mut windows = Vec::new();
-    // Windows on exterior walls.
     for (wi, w) in walls_cm.iter().enumerate() {
         if w.rooms.len() != 1 || w.hi - w.lo < 180 || !orng.random_bool(0.55) {
             continue;
@@ -750,7 +871,7 @@ pub fn generate_scene(seed: u64) -> Result<Scene, SimError> {
             (false, _, false) => [-1.0, 0.0],
         };
         for _ in 0..10 {
-            let model = build_object(ObjectClass::Window, &mut orng);
+            let model = build_object(ObjectClass::Window, orng);
             let len = cm(w.hi - w.lo);
             let free_len = len - t - 0.4 - model.size.x;
             if free_len <= 0.0 {
@@ -778,27 +899,29 @@ pub fn generate_scene(seed: u64) -> Result<Scene, SimError> {
             if placer.collides(&obb, 0.002) {
                 continue;
             }
-            windows.push((
-                wi,
+            windows.push(WindowSpec {
+                wall: wi,
                 line,
                 zc,
-                model.size.x,
-                model.size.z,
-                placer.objects.len(),
-            ));
+                width: model.size.x,
+                height: model.size.z,
+                object: placer.objects.len(),
+            });
             placer
                 .objects
                 .push((ObjectClass::Window, model, obb, yaw, room));
             break;
         }
     }
+    windows
+}
 
-    // Furniture per room.
-    for (ri, r) in rooms.iter().enumerate() {
-        furnish_room(&mut orng, &mut placer, r, ri, height);
-    }
-
-    // Objects to prims.
+/// The placed objects as scene objects, their parts into `prims` (instance ids from 1).
+fn object_prims(
+    seed: u64,
+    placer: &Placer,
+    prims: &mut Vec<BoxPrim>,
+) -> Result<Vec<SceneObject>, SimError> {
     let mut objects = Vec::new();
     for (k, (class, model, obb, yaw, room)) in placer.objects.iter().enumerate() {
         let instance = u16::try_from(k + 1).map_err(|_| SimError::Generate {
@@ -828,29 +951,7 @@ pub fn generate_scene(seed: u64) -> Result<Scene, SimError> {
             prims: start..prims.len(),
         });
     }
-    let windows = windows
-        .into_iter()
-        .map(|(wi, line, zc, w, h, k)| WindowOpening {
-            id: k as u32 + 1,
-            wall: wi as u32,
-            center: [line[0], line[1], zc],
-            width: w,
-            height: h,
-        })
-        .collect();
-    let bvh = Bvh::new(prims.iter().map(BoxPrim::fast).collect());
-    Ok(Scene {
-        seed,
-        ceiling_height: height,
-        rooms,
-        walls,
-        doors,
-        windows,
-        objects,
-        prims,
-        bvh,
-        free: placer.free,
-    })
+    Ok(objects)
 }
 
 /// Class weights per room kind: (class, weight, stands against a wall).
