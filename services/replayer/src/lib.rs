@@ -194,54 +194,8 @@ pub async fn run_with_handle(
     cfg: ReplayerConfig,
     handle: ReplayHandle,
 ) -> anyhow::Result<ReplaySummary> {
-    if !(cfg.rate.is_finite() && cfg.rate >= 0.0) {
-        bail!("--rate must be a finite number >= 0, got {}", cfg.rate);
-    }
-    let reader = RecordingReader::open(&cfg.recording)
-        .with_context(|| format!("cannot open recording {}", cfg.recording.display()))?;
-    if let Some(r) = reader.recovery() {
-        tracing::warn!(
-            offset = r.valid_up_to_offset,
-            messages = r.messages_recovered,
-            "recording is damaged, replaying what was recovered: {} ({})",
-            r.reason,
-            cfg.recording.display()
-        );
-    }
-    let Some((first_ns, last_ns)) = reader.time_range() else {
-        bail!("recording has no messages: {}", cfg.recording.display());
-    };
-    let win_start = first_ns + cfg.start_s.map_or(0, |s| (s.max(0.0) * 1e9) as u64);
-    let win_end = cfg
-        .end_s
-        .map_or(last_ns + 1, |s| first_ns + (s.max(0.0) * 1e9) as u64);
-    if win_end <= win_start {
-        bail!("--end must be after --start");
-    }
-    let topic_filter = if cfg.topics.is_empty() {
-        TopicFilter::All
-    } else {
-        TopicFilter::globs(&cfg.topics).context("bad --topics pattern")?
-    };
-    let filter = ReadFilter {
-        start_ns: Some(win_start),
-        end_ns: Some(win_end),
-        topics: topic_filter,
-    };
-    let total = count_in_window(&reader, &filter)?;
-
-    // One publisher per recorded topic, encoding naming the protobuf type.
-    let mut publishers: BTreeMap<String, RawPublisher> = BTreeMap::new();
-    for ch in reader.channels() {
-        if !filter.topics.matches(&ch.topic) || publishers.contains_key(&ch.topic) {
-            continue;
-        }
-        let enc = Encoding::APPLICATION_PROTOBUF.with_schema(ch.message_type.to_string());
-        publishers.insert(
-            ch.topic.to_string(),
-            ctx.raw_publisher(&ch.topic, enc).await?,
-        );
-    }
+    let window = ReplayWindow::open(&cfg)?;
+    let publishers = topic_publishers(&ctx, &window).await?;
     let clock = ctx
         .publisher::<v1::ReplayClock>(topics::REPLAY_CLOCK)
         .await?;
@@ -254,18 +208,15 @@ pub async fn run_with_handle(
             })
             .await?
     };
-    {
-        let mut c = handle.lock();
-        c.status = ReplayStatus {
-            paused: cfg.paused,
-            rate: cfg.rate,
-            start_ns: first_ns,
-            end_ns: last_ns,
-            position_ns: win_start,
-            total,
-            ..Default::default()
-        };
-    }
+    handle.lock().status = ReplayStatus {
+        paused: cfg.paused,
+        rate: cfg.rate,
+        start_ns: window.first_ns,
+        end_ns: window.last_ns,
+        position_ns: window.start_ns,
+        total: window.total,
+        ..Default::default()
+    };
     ctx.announce().await?;
     let timeout = Duration::from_secs_f64(cfg.timeout_s.max(0.1));
     tokio::select! {
@@ -274,18 +225,19 @@ pub async fn run_with_handle(
     }
     tracing::info!(
         recording = %cfg.recording.display(),
-        messages = total,
+        messages = window.total,
         pace = ?cfg.pace,
         rate = cfg.rate,
         "replay starting"
     );
 
     // Reader thread: streams messages in log-time order; seeks bump the epoch.
+    let (win_start, win_end, last_ns) = (window.start_ns, window.end_ns, window.last_ns);
     let (tx, mut rx) = tokio::sync::mpsc::channel::<FromReader>(256);
     let (seek_tx, seek_rx) = std::sync::mpsc::channel::<(u64, u64)>();
     let reader_thread = std::thread::Builder::new()
         .name("replayer-read".into())
-        .spawn(move || read_loop(reader, filter, tx, seek_rx))
+        .spawn(move || read_loop(window.reader, window.filter, tx, seek_rx))
         .context("cannot start the reader thread")?;
 
     let window_ns = ((cfg.window_s.max(0.0) * 1e9) as u64).max(1);
@@ -295,12 +247,9 @@ pub async fn run_with_handle(
     let mut loop_offset_ns = 0u64;
     let span_ns = win_end.min(last_ns + 1) - win_start;
     let mut per_topic: BTreeMap<String, u64> = BTreeMap::new();
-    let mut lateness = egovox_bus::LatencyHistogram::default();
+    let mut pacer = Pacer::default();
     let mut published = 0u64;
     let mut last_log_ns = 0u64;
-    // Realtime clock base: (wall instant, log time) pairs re-based on every command.
-    let mut base: Option<(Instant, u64)> = None;
-    let mut seen_generation = u64::MAX;
 
     'outer: loop {
         let item = tokio::select! {
@@ -316,7 +265,7 @@ pub async fn run_with_handle(
                     // Keep log times increasing: the next pass starts one frame period after.
                     loop_offset_ns += span_ns + 100_000_000;
                     epoch += 1;
-                    base = None;
+                    pacer.base = None;
                     let _ = seek_tx.send((epoch, win_start));
                     handle.lock().status.loops = loops;
                     continue;
@@ -332,67 +281,14 @@ pub async fn run_with_handle(
             None => break 'outer,
         };
 
-        // Control: pause / step / seek / rate.
-        loop {
-            let (paused, steps, seek, generation, rate, stop) = {
-                let mut c = handle.lock();
-                let seek = c.seek_to.take();
-                (
-                    c.status.paused,
-                    c.steps,
-                    seek,
-                    c.generation,
-                    c.status.rate,
-                    c.stop,
-                )
-            };
-            if stop {
-                break 'outer;
-            }
-            if let Some(t) = seek {
+        match pacer.turn(&ctx, &handle, cfg.pace, msg.log_time_ns).await {
+            Turn::Publish => {}
+            Turn::Stop => break 'outer,
+            Turn::Seek(t) => {
                 epoch += 1;
-                base = None;
                 let _ = seek_tx.send((epoch, t.clamp(win_start, win_end)));
                 handle.lock().status.position_ns = t;
                 continue 'outer;
-            }
-            if generation != seen_generation {
-                seen_generation = generation;
-                base = None;
-            }
-            if !paused {
-                if cfg.pace == Pace::Realtime && rate > 0.0 {
-                    let (wall0, log0) = *base.get_or_insert((Instant::now(), msg.log_time_ns));
-                    let due = wall0
-                        + Duration::from_secs_f64(
-                            msg.log_time_ns.saturating_sub(log0) as f64 / 1e9 / rate,
-                        );
-                    // tokio timers tick in whole milliseconds: sleep to just before the due
-                    // time, then yield until it, so publications land within microseconds.
-                    let coarse = due.checked_sub(Duration::from_micros(1500)).unwrap_or(due);
-                    if coarse > Instant::now() {
-                        tokio::select! {
-                            _ = tokio::time::sleep_until(coarse) => {}
-                            _ = handle.wake.notified() => continue,
-                            _ = ctx.shutdown_token().cancelled() => break 'outer,
-                        }
-                    }
-                    while Instant::now() < due {
-                        tokio::task::yield_now().await;
-                    }
-                    lateness
-                        .record(Instant::now().saturating_duration_since(due).as_secs_f64() * 1e3);
-                }
-                break;
-            }
-            if steps > 0 {
-                handle.lock().steps -= 1;
-                base = None;
-                break;
-            }
-            tokio::select! {
-                _ = handle.wake.notified() => {}
-                _ = ctx.shutdown_token().cancelled() => break 'outer,
             }
         }
 
@@ -409,46 +305,23 @@ pub async fn run_with_handle(
         let Some(publisher) = publishers.get(&*msg.topic) else {
             continue;
         };
-        // Later passes of a loop: the capture times move with the log times.
-        let payload = if loop_offset_ns == 0 {
-            msg.data
-        } else {
-            match egovox_proto::retime::shift_times(
-                &msg.message_type,
-                &msg.data,
-                loop_offset_ns as i64,
-            ) {
-                Ok(Some(shifted)) => shifted,
-                Ok(None) => msg.data,
-                Err(e) => {
-                    if let Some(suppressed) = ctx.stats().should_warn(&msg.topic) {
-                        tracing::warn!(topic = %msg.topic, suppressed, "looping: cannot shift the times of a {} message ({e}); replayed as recorded", msg.message_type);
-                    }
-                    msg.data
-                }
-            }
-        };
-        publisher.put(payload, log_ns).await?;
+        let position_ns = msg.log_time_ns;
+        let topic = msg.topic.clone();
+        publisher
+            .put(pass_payload(&ctx, msg, loop_offset_ns), log_ns)
+            .await?;
         published += 1;
         last_log_ns = log_ns;
-        *per_topic.entry(msg.topic.to_string()).or_default() += 1;
-        let tick = v1::ReplayClock {
-            header: Some(v1::Header {
-                stamp_ns: log_ns as i64,
-                seq: published,
-                recording_id: String::new(),
-            }),
-            log_time_ns: log_ns as i64,
-            messages: published,
-            end_of_stream: false,
-        };
-        clock.put(&tick, log_ns).await?;
+        *per_topic.entry(topic.to_string()).or_default() += 1;
+        clock
+            .put(&clock_tick(log_ns, published, published, false), log_ns)
+            .await?;
         let mut c = handle.lock();
         c.status.published = published;
-        c.status.position_ns = msg.log_time_ns;
+        c.status.position_ns = position_ns;
         if published.is_multiple_of(16) {
-            c.status.lateness_ms = percentiles(&lateness);
-            c.status.lateness = lateness.clone();
+            c.status.lateness_ms = percentiles(&pacer.lateness);
+            c.status.lateness = pacer.lateness.clone();
         }
     }
     drop(rx);
@@ -456,16 +329,7 @@ pub async fn run_with_handle(
     let _ = reader_thread.join();
 
     // End of stream: sinks finish what they have; in lockstep we wait for their last mark.
-    let eos = v1::ReplayClock {
-        header: Some(v1::Header {
-            stamp_ns: last_log_ns as i64,
-            seq: published + 1,
-            recording_id: String::new(),
-        }),
-        log_time_ns: last_log_ns as i64,
-        messages: published,
-        end_of_stream: true,
-    };
+    let eos = clock_tick(last_log_ns, published + 1, published, true);
     clock.put(&eos, last_log_ns).await?;
     if !ctx.is_shutdown() && !cfg.wait_for.is_empty() {
         tokio::select! {
@@ -475,12 +339,12 @@ pub async fn run_with_handle(
             _ = ctx.shutdown_token().cancelled() => {}
         }
     }
-    let [p50, p99, max] = percentiles(&lateness);
+    let [p50, p99, max] = percentiles(&pacer.lateness);
     {
         let mut c = handle.lock();
         c.status.finished = true;
         c.status.lateness_ms = [p50, p99, max];
-        c.status.lateness = lateness;
+        c.status.lateness = pacer.lateness;
     }
     ctx.close().await;
     let summary = ReplaySummary {
@@ -495,6 +359,224 @@ pub async fn run_with_handle(
     };
     tracing::info!(published, wall_s = summary.wall_s, "replay finished");
     Ok(summary)
+}
+
+/// The part of the recording a replay covers.
+struct ReplayWindow {
+    reader: RecordingReader,
+    filter: ReadFilter,
+    /// Log times of the recording's first and last message.
+    first_ns: u64,
+    last_ns: u64,
+    /// The replayed window `[start_ns, end_ns)`.
+    start_ns: u64,
+    end_ns: u64,
+    /// Messages in the window (of the selected topics).
+    total: u64,
+}
+
+impl ReplayWindow {
+    /// Opens the recording (a damaged one replays what was recovered, with a warning) and
+    /// selects the window and topics `cfg` asks for.
+    fn open(cfg: &ReplayerConfig) -> anyhow::Result<Self> {
+        if !(cfg.rate.is_finite() && cfg.rate >= 0.0) {
+            bail!("--rate must be a finite number >= 0, got {}", cfg.rate);
+        }
+        let reader = RecordingReader::open(&cfg.recording)
+            .with_context(|| format!("cannot open recording {}", cfg.recording.display()))?;
+        if let Some(r) = reader.recovery() {
+            tracing::warn!(
+                offset = r.valid_up_to_offset,
+                messages = r.messages_recovered,
+                "recording is damaged, replaying what was recovered: {} ({})",
+                r.reason,
+                cfg.recording.display()
+            );
+        }
+        let Some((first_ns, last_ns)) = reader.time_range() else {
+            bail!("recording has no messages: {}", cfg.recording.display());
+        };
+        let start_ns = first_ns + cfg.start_s.map_or(0, |s| (s.max(0.0) * 1e9) as u64);
+        let end_ns = cfg
+            .end_s
+            .map_or(last_ns + 1, |s| first_ns + (s.max(0.0) * 1e9) as u64);
+        if end_ns <= start_ns {
+            bail!("--end must be after --start");
+        }
+        let topics = if cfg.topics.is_empty() {
+            TopicFilter::All
+        } else {
+            TopicFilter::globs(&cfg.topics).context("bad --topics pattern")?
+        };
+        let filter = ReadFilter {
+            start_ns: Some(start_ns),
+            end_ns: Some(end_ns),
+            topics,
+        };
+        let total = count_in_window(&reader, &filter)?;
+        Ok(Self {
+            reader,
+            filter,
+            first_ns,
+            last_ns,
+            start_ns,
+            end_ns,
+            total,
+        })
+    }
+}
+
+/// One publisher per replayed topic, its encoding naming the protobuf type.
+async fn topic_publishers(
+    ctx: &NodeContext,
+    window: &ReplayWindow,
+) -> anyhow::Result<BTreeMap<String, RawPublisher>> {
+    let mut publishers = BTreeMap::new();
+    for ch in window.reader.channels() {
+        if !window.filter.topics.matches(&ch.topic) || publishers.contains_key(&ch.topic) {
+            continue;
+        }
+        let enc = Encoding::APPLICATION_PROTOBUF.with_schema(ch.message_type.to_string());
+        publishers.insert(
+            ch.topic.to_string(),
+            ctx.raw_publisher(&ch.topic, enc).await?,
+        );
+    }
+    Ok(publishers)
+}
+
+/// What to do with the message in hand once the controls allow.
+enum Turn {
+    Publish,
+    /// Seek to this log time (the message in hand is dropped).
+    Seek(u64),
+    /// Stop or shut down.
+    Stop,
+}
+
+/// The replay's pace: the realtime clock base (wall instant, log time), re-based on every
+/// control command, and how late publications were.
+struct Pacer {
+    base: Option<(Instant, u64)>,
+    seen_generation: u64,
+    lateness: egovox_bus::LatencyHistogram,
+}
+
+impl Default for Pacer {
+    fn default() -> Self {
+        Self {
+            base: None,
+            seen_generation: u64::MAX,
+            lateness: Default::default(),
+        }
+    }
+}
+
+impl Pacer {
+    /// Waits until the message of `log_time_ns` may go out: paused replays wait for a resume
+    /// or a step; realtime waits for the message's due time at the current rate. Commands that
+    /// come meanwhile (seek, stop, rate) are applied.
+    async fn turn(
+        &mut self,
+        ctx: &NodeContext,
+        handle: &ReplayHandle,
+        pace: Pace,
+        log_time_ns: u64,
+    ) -> Turn {
+        loop {
+            let (paused, steps, seek, generation, rate, stop) = {
+                let mut c = handle.lock();
+                let seek = c.seek_to.take();
+                (
+                    c.status.paused,
+                    c.steps,
+                    seek,
+                    c.generation,
+                    c.status.rate,
+                    c.stop,
+                )
+            };
+            if stop {
+                return Turn::Stop;
+            }
+            if let Some(t) = seek {
+                self.base = None;
+                return Turn::Seek(t);
+            }
+            if generation != self.seen_generation {
+                self.seen_generation = generation;
+                self.base = None;
+            }
+            if !paused {
+                if pace == Pace::Realtime && rate > 0.0 {
+                    let (wall0, log0) = *self.base.get_or_insert((Instant::now(), log_time_ns));
+                    let due = wall0
+                        + Duration::from_secs_f64(
+                            log_time_ns.saturating_sub(log0) as f64 / 1e9 / rate,
+                        );
+                    // tokio timers tick in whole milliseconds: sleep to just before the due
+                    // time, then yield until it, so publications land within microseconds.
+                    let coarse = due.checked_sub(Duration::from_micros(1500)).unwrap_or(due);
+                    if coarse > Instant::now() {
+                        tokio::select! {
+                            _ = tokio::time::sleep_until(coarse) => {}
+                            _ = handle.wake.notified() => continue,
+                            _ = ctx.shutdown_token().cancelled() => return Turn::Stop,
+                        }
+                    }
+                    while Instant::now() < due {
+                        tokio::task::yield_now().await;
+                    }
+                    self.lateness
+                        .record(Instant::now().saturating_duration_since(due).as_secs_f64() * 1e3);
+                }
+                return Turn::Publish;
+            }
+            if steps > 0 {
+                handle.lock().steps -= 1;
+                self.base = None;
+                return Turn::Publish;
+            }
+            tokio::select! {
+                _ = handle.wake.notified() => {}
+                _ = ctx.shutdown_token().cancelled() => return Turn::Stop,
+            }
+        }
+    }
+}
+
+/// The payload of `msg` on a later pass of a loop: its capture times moved by the loop offset
+/// with its log time (a message without capture times, or one that does not decode, goes out
+/// as recorded, with a rate-limited warning).
+fn pass_payload(ctx: &NodeContext, msg: RecordedMessage, loop_offset_ns: u64) -> Vec<u8> {
+    if loop_offset_ns == 0 {
+        return msg.data;
+    }
+    match egovox_proto::retime::shift_times(&msg.message_type, &msg.data, loop_offset_ns as i64) {
+        Ok(Some(shifted)) => shifted,
+        Ok(None) => msg.data,
+        Err(e) => {
+            if let Some(suppressed) = ctx.stats().should_warn(&msg.topic) {
+                tracing::warn!(topic = %msg.topic, suppressed, "looping: cannot shift the times of a {} message ({e}); replayed as recorded", msg.message_type);
+            }
+            msg.data
+        }
+    }
+}
+
+/// The `seq`-th clock tick: after the message of `log_ns`, `messages` published so far; or the
+/// end of stream.
+fn clock_tick(log_ns: u64, seq: u64, messages: u64, end_of_stream: bool) -> v1::ReplayClock {
+    v1::ReplayClock {
+        header: Some(v1::Header {
+            stamp_ns: log_ns as i64,
+            seq,
+            recording_id: String::new(),
+        }),
+        log_time_ns: log_ns as i64,
+        messages,
+        end_of_stream,
+    }
 }
 
 fn count_in_window(reader: &RecordingReader, filter: &ReadFilter) -> anyhow::Result<u64> {
