@@ -399,7 +399,12 @@ async fn replay_at_1x(seconds: f64) -> anyhow::Result<Vec<Vec<String>>> {
             format!("{p50:.3}"),
             format!("{p99:.3}"),
             format!("{max:.3}"),
-            format!("first to last message; earliest {min:+.3} ms"),
+            match run.unreadable {
+                0 => format!("first to last message; earliest {min:+.3} ms"),
+                n => format!(
+                    "first to last message; earliest {min:+.3} ms; {n} samples without metadata not timed"
+                ),
+            },
         ]);
     } else {
         bail!("the probe subscriber received nothing");
@@ -432,6 +437,8 @@ struct PipelineRun {
     wall_s: f64,
     /// (arrival, log time) of every sensor message at a probe subscriber beside the recorder.
     arrivals: Vec<(Instant, u64)>,
+    /// Samples at the probe without readable message metadata (no log time to time them by).
+    unreadable: u64,
 }
 
 /// Replays `recording` into a recorder writing `out`, both on one fresh in-process bus.
@@ -456,9 +463,12 @@ async fn replay_into_recorder(
         ..Default::default()
     };
     let recorder = tokio::spawn(egovox_recorder::run(rctx, rcfg));
+    // A raw probe, not a node's inbox: it times arrivals without decoding the payloads, by
+    // the log time in each sample's metadata; samples without one are counted.
     let arrivals: Arc<std::sync::Mutex<Vec<(Instant, u64)>>> = Arc::default();
+    let unreadable = Arc::new(std::sync::atomic::AtomicU64::new(0));
     let probe_key = bus.key("sensor/**");
-    let sink = arrivals.clone();
+    let (sink, bad) = (arrivals.clone(), unreadable.clone());
     let probe = bus
         .session()
         .declare_subscriber(probe_key.clone())
@@ -467,10 +477,14 @@ async fn replay_into_recorder(
             let meta = sample
                 .attachment()
                 .and_then(|a| egovox_bus::Meta::decode(&a.to_bytes()));
-            if let Some(m) = meta {
-                sink.lock()
+            match meta {
+                Some(m) => sink
+                    .lock()
                     .unwrap_or_else(|p| p.into_inner())
-                    .push((now, m.log_time_ns));
+                    .push((now, m.log_time_ns)),
+                None => {
+                    bad.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                }
             }
         })
         .await
@@ -499,6 +513,7 @@ async fn replay_into_recorder(
     }
     Ok(PipelineRun {
         arrivals,
+        unreadable: unreadable.load(std::sync::atomic::Ordering::Relaxed),
         replay,
         recorded: record.messages,
         wall_s,
