@@ -122,6 +122,25 @@ struct StageWindow {
     ticks_superseded: u64,
 }
 
+impl StageWindow {
+    /// The latency percentiles of `h` with the data counters `data` and the clock ticks
+    /// superseded.
+    fn new(h: &LatencyHistogram, data: &TopicCounters, ticks_superseded: u64) -> Self {
+        Self {
+            inputs: h.count(),
+            p50_ms: h.quantile(0.5),
+            p99_ms: h.quantile(0.99),
+            max_ms: h.max_ms(),
+            received: data.received,
+            published: data.published,
+            dropped: data.dropped,
+            rejected: data.rejected,
+            decode_errors: data.decode_errors,
+            ticks_superseded,
+        }
+    }
+}
+
 /// Sums of a node's counters over its data topics, and the clock ticks it dropped.
 fn data_counters(topics: &BTreeMap<String, TopicCounters>) -> (TopicCounters, u64) {
     let mut data = TopicCounters::default();
@@ -288,20 +307,17 @@ impl Sampler {
             let (data, ticks) = data_counters(&n.stats.topics());
             let w = latency.since(&n.latency);
             let prev = n.data;
+            let in_window = TopicCounters {
+                received: data.received.saturating_sub(prev.received),
+                published: data.published.saturating_sub(prev.published),
+                dropped: data.dropped.saturating_sub(prev.dropped),
+                decode_errors: data.decode_errors.saturating_sub(prev.decode_errors),
+                rejected: data.rejected.saturating_sub(prev.rejected),
+                bytes: data.bytes.saturating_sub(prev.bytes),
+            };
             stages.insert(
                 n.stats.node().to_string(),
-                StageWindow {
-                    inputs: w.count(),
-                    p50_ms: w.quantile(0.5),
-                    p99_ms: w.quantile(0.99),
-                    max_ms: w.max_ms(),
-                    received: data.received.saturating_sub(prev.received),
-                    published: data.published.saturating_sub(prev.published),
-                    dropped: data.dropped.saturating_sub(prev.dropped),
-                    decode_errors: data.decode_errors.saturating_sub(prev.decode_errors),
-                    rejected: data.rejected.saturating_sub(prev.rejected),
-                    ticks_superseded: ticks.saturating_sub(n.ticks),
-                },
+                StageWindow::new(&w, &in_window, ticks.saturating_sub(n.ticks)),
             );
             n.latency = latency;
             n.data = data;
@@ -527,21 +543,13 @@ struct Memory {
     note: Option<String>,
 }
 
-/// One node over the whole run.
+/// One node over the whole run: the counts of a window, the mean latency and each topic's
+/// counters.
 #[derive(Debug, Serialize)]
 struct StageReport {
-    inputs: u64,
+    #[serde(flatten)]
+    counts: StageWindow,
     mean_ms: f64,
-    p50_ms: f64,
-    p99_ms: f64,
-    max_ms: f64,
-    received: u64,
-    published: u64,
-    dropped: u64,
-    rejected: u64,
-    decode_errors: u64,
-    /// Clock ticks a realtime queue superseded (no data).
-    ticks_superseded: u64,
     topics: BTreeMap<String, TopicReport>,
 }
 
@@ -684,17 +692,8 @@ fn summarize(
                 .map(|(t, c)| (t, TopicReport::from(c)))
                 .collect();
             let stage = StageReport {
-                inputs: h.count(),
+                counts: StageWindow::new(&h, &data, ticks),
                 mean_ms: h.mean_ms(),
-                p50_ms: h.quantile(0.5),
-                p99_ms: h.quantile(0.99),
-                max_ms: h.max_ms(),
-                received: data.received,
-                published: data.published,
-                dropped: data.dropped,
-                rejected: data.rejected,
-                decode_errors: data.decode_errors,
-                ticks_superseded: ticks,
                 topics,
             };
             (n.node().to_string(), stage)
@@ -761,12 +760,13 @@ fn print_summary(s: &SoakReport) {
         "  {:<10} {:>8} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8}",
         "stage", "inputs", "mean ms", "p50 ms", "p99 ms", "max ms", "dropped", "rejected", "ticks"
     );
-    for (name, st) in &s.stages {
+    for (name, stage) in &s.stages {
+        let st = &stage.counts;
         println!(
             "  {:<10} {:>8} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>8} {:>8} {:>8}",
             name,
             st.inputs,
-            st.mean_ms,
+            stage.mean_ms,
             st.p50_ms,
             st.p99_ms,
             st.max_ms,
