@@ -184,38 +184,6 @@ fn evl_parity_weights_rule_store_strict() {
     assert_eq!(t.dims(), &[256]);
 }
 
-/// Compares `actual` with fixture tensor `name`, prints the measurement and asserts
-/// `max |d| <= rel_tol * abs-max` of the reference.
-fn check(fix: &fixtures::Fixture, set: &str, name: &str, actual: &Tensor, rel_tol: f64) -> f64 {
-    let c = fix
-        .compare(name, actual)
-        .unwrap_or_else(|e| panic!("{set}: {e}"));
-    println!("{set}: {c} (tol rel {rel_tol:.0e})");
-    assert!(c.rel() <= rel_tol, "{set}: {c} exceeds rel tol {rel_tol:e}");
-    c.rel()
-}
-
-/// Asserts `max |d| <= abs_tol` (lifted volumes: README suggests 1e-3 absolute per voxel).
-fn check_abs(fix: &fixtures::Fixture, set: &str, name: &str, actual: &Tensor, abs_tol: f64) {
-    let c = fix
-        .compare(name, actual)
-        .unwrap_or_else(|e| panic!("{set}: {e}"));
-    println!("{set}: {c} (tol abs {abs_tol:.0e})");
-    assert!(
-        c.max_abs_diff <= abs_tol,
-        "{set}: {c} exceeds abs tol {abs_tol:e}"
-    );
-}
-
-/// Asserts bit-for-bit equality (masks, counts, validity).
-fn check_exact(fix: &fixtures::Fixture, set: &str, name: &str, actual: &Tensor) {
-    let c = fix
-        .compare(name, actual)
-        .unwrap_or_else(|e| panic!("{set}: {e}"));
-    println!("{set}: {c} (exact)");
-    assert_eq!(c.mismatches, 0, "{set}: {c}");
-}
-
 fn frame(t: &Tensor, i: usize) -> Tensor {
     // (1, T, ...) -> (1, ...) of frame i.
     t.narrow(1, i, 1)
@@ -254,38 +222,24 @@ fn evl_parity_vit_lite() {
         let img0 = frame(&img, 0);
         let (feats, trace) = vit.forward_trace(&img0).expect("vit forward");
         // Module boundaries fed (in effect) the reference inputs: 1e-5 x abs-max.
-        check(
-            out,
+        out.assert_rel(
             s,
             "vit/input_resized_rotated_f0",
             &trace.input_resized_rotated,
             1e-5,
         );
-        check(
-            out,
-            s,
-            "vit/input_normalized_f0",
-            &trace.input_normalized,
-            1e-5,
-        );
-        check(
-            out,
-            s,
-            "vit/pos_embed_interp",
-            &trace.pos_embed_interp,
-            1e-5,
-        );
-        check(out, s, "vit/tokens_in_f0", &trace.tokens_in, 1e-5);
+        out.assert_rel(s, "vit/input_normalized_f0", &trace.input_normalized, 1e-5);
+        out.assert_rel(s, "vit/pos_embed_interp", &trace.pos_embed_interp, 1e-5);
+        out.assert_rel(s, "vit/tokens_in_f0", &trace.tokens_in, 1e-5);
         // Chained through 12 blocks: 1e-4 x abs-max (README, end to end 2D features).
         for (k, b) in [2, 5, 8, 11].iter().enumerate() {
-            check(
-                out,
+            out.assert_rel(
                 s,
                 &format!("vit/patchtokens_layer{b}_f0"),
                 &trace.patch_tokens[k],
                 1e-4,
             );
-            check(out, s, &format!("dino/feat_layer{b}_f0"), &feats[k], 1e-4);
+            out.assert_rel(s, &format!("dino/feat_layer{b}_f0"), &feats[k], 1e-4);
         }
     }
 }
@@ -345,24 +299,22 @@ fn evl_parity_dpt_lite() {
         let chain = chain_2d(&set);
         let tr = &chain.dpt_trace_f0;
         // Chained from the image through the ViT: 1e-4 x abs-max.
-        check(out, s, "dpt/conv_0_f0", &tr.conv_0, 1e-4);
-        check(out, s, "dpt/resample_conv0_f0", &tr.resample_conv0, 1e-4);
-        check(out, s, "dpt/ref_3_f0", &tr.ref_3, 1e-4);
-        check(out, s, "dpt/ref_2_f0", &tr.ref_2, 1e-4);
-        check(out, s, "dpt/ref_1_f0", &tr.ref_1, 1e-4);
-        check(out, s, "dpt/ref_0_f0", &tr.ref_0, 1e-4);
-        check(out, s, "dpt/conv_up1_f0", &tr.conv_up1, 1e-4);
-        check(out, s, "dpt/conv_final_f0", &tr.conv_final, 1e-4);
+        out.assert_rel(s, "dpt/conv_0_f0", &tr.conv_0, 1e-4);
+        out.assert_rel(s, "dpt/resample_conv0_f0", &tr.resample_conv0, 1e-4);
+        out.assert_rel(s, "dpt/ref_3_f0", &tr.ref_3, 1e-4);
+        out.assert_rel(s, "dpt/ref_2_f0", &tr.ref_2, 1e-4);
+        out.assert_rel(s, "dpt/ref_1_f0", &tr.ref_1, 1e-4);
+        out.assert_rel(s, "dpt/ref_0_f0", &tr.ref_0, 1e-4);
+        out.assert_rel(s, "dpt/conv_up1_f0", &tr.conv_up1, 1e-4);
+        out.assert_rel(s, "dpt/conv_final_f0", &tr.conv_final, 1e-4);
         let t = chain.feat2d.dim(0).expect("T");
-        check(
-            out,
+        out.assert_rel(
             s,
             "dpt/feat2d_upsampled_f0",
             &chain.feat2d.get(0).expect("f0"),
             1e-4,
         );
-        check(
-            out,
+        out.assert_rel(
             s,
             "dpt/feat2d_upsampled_flast",
             &chain.feat2d.get(t - 1).expect("flast"),
@@ -407,8 +359,7 @@ fn check_lifter_geometry(set: &FixtureSet, out: &LifterOutput) {
         .map(|&v| v as f32)
         .collect();
     let dev = Device::Cpu;
-    check(
-        fix,
+    fix.assert_rel(
         s,
         "lifter/T_world_voxel",
         &Tensor::new(t_wv, &dev).expect("t"),
@@ -420,32 +371,30 @@ fn check_lifter_geometry(set: &FixtureSet, out: &LifterOutput) {
         .flat_map(|p| p.to_row12())
         .map(|v| v as f32)
         .collect();
-    check(
-        fix,
+    fix.assert_rel(
         s,
         "lifter/Ts_world_rig",
         &Tensor::new(ts, &dev).expect("t"),
         1e-5,
     );
-    check(fix, s, "lifter/vox_pts_world", &out.pts_world, 1e-5);
+    fix.assert_rel(s, "lifter/vox_pts_world", &out.pts_world, 1e-5);
     let e = [-2.0, 2.0, 0.0, 4.0, -2.0, 2.0];
     for (axis, name) in ["x", "y", "z"].iter().enumerate() {
         let c: Vec<f32> = voxel_centres(e[2 * axis], e[2 * axis + 1], 48)
             .iter()
             .map(|&v| v as f32)
             .collect();
-        check(
-            fix,
+        fix.assert_rel(
             s,
             &format!("lifter/vox_lin_{name}"),
             &Tensor::new(c, &dev).expect("t"),
             1e-6,
         );
     }
-    check_exact(fix, s, "lifter/vox_valid_per_frame", &out.valid_per_frame);
-    check_exact(fix, s, "lifter/counts", &out.counts);
-    check_exact(fix, s, "lifter/point_mask", &out.point_mask);
-    check_exact(fix, s, "lifter/free_mask", &out.free_mask);
+    fix.assert_exact(s, "lifter/vox_valid_per_frame", &out.valid_per_frame);
+    fix.assert_exact(s, "lifter/counts", &out.counts);
+    fix.assert_exact(s, "lifter/point_mask", &out.point_mask);
+    fix.assert_exact(s, "lifter/free_mask", &out.free_mask);
 }
 
 #[test]
@@ -466,12 +415,11 @@ fn evl_parity_lifter_only_lite() {
             .unwrap_or_else(|e| panic!("{s}: {e}"));
         check_lifter_geometry(&set, &out);
         let mean = out.voxel_feat.narrow(0, 0, 32).expect("mean");
-        check_abs(fix, s, "lifter_only/voxel_feat_mean", &mean, 1e-3);
+        fix.assert_abs(s, "lifter_only/voxel_feat_mean", &mean, 1e-3);
         // The channel sum concentrates the reference's own f32 projection error at grazing
         // angles (README: up to 0.041 at the worst voxel of the full tensor vs float64); the
         // sampled voxels stay within the per-voxel 1e-3.
-        check_abs(
-            fix,
+        fix.assert_abs(
             s,
             "lifter_only/voxel_feat_mean_chsum",
             &mean.sum(0).expect("sum"),
@@ -492,15 +440,14 @@ fn evl_parity_lifter_lite() {
             .unwrap_or_else(|e| panic!("{s}: {e}"));
         check_lifter_geometry(&set, &out);
         // Chained from the image (ViT + DPT + lifting): 1e-3 absolute per voxel.
-        check_abs(fix, s, "lifter/vox_feats_flast", &out.feats_last, 1e-3);
-        check_abs(
-            fix,
+        fix.assert_abs(s, "lifter/vox_feats_flast", &out.feats_last, 1e-3);
+        fix.assert_abs(
             s,
             "lifter/voxel_feat_mean",
             &out.voxel_feat.narrow(0, 0, 32).expect("mean"),
             1e-3,
         );
-        check_abs(fix, s, "lifter/voxel_feat", &out.voxel_feat, 1e-3);
+        fix.assert_abs(s, "lifter/voxel_feat", &out.voxel_feat, 1e-3);
     }
 }
 

@@ -139,21 +139,6 @@ fn check_tensors(run: &Run) {
     }
 }
 
-fn vec_f32(fx: &Fixture, key: &str) -> Vec<f32> {
-    let t = fx.full_f32(key).unwrap_or_else(|e| panic!("{e}"));
-    t.flatten_all()
-        .and_then(|t| t.to_vec1())
-        .expect("f32 vector")
-}
-
-fn vec_i64(fx: &Fixture, key: &str) -> Vec<i64> {
-    let t = fx.raw(key).unwrap_or_else(|e| panic!("{e}"));
-    t.flatten_all()
-        .and_then(|t| t.to_dtype(DType::I64))
-        .and_then(|t| t.to_vec1())
-        .expect("i64 vector")
-}
-
 /// Near-ties: maxima whose window has a second value within 1e-5 may flip under float noise.
 fn allowed_nms_flips(fx: &Fixture) -> usize {
     fx.diagnostics
@@ -164,11 +149,13 @@ fn allowed_nms_flips(fx: &Fixture) -> usize {
 }
 
 fn check_nms(run: &Run) {
-    let ref_idx: Vec<usize> = vec_i64(&run.fx, "post/cent_pr_nms_nonzero_idx")
+    let ref_idx: Vec<usize> = run
+        .fx
+        .i64_vec("post/cent_pr_nms_nonzero_idx")
         .into_iter()
         .map(|i| usize::try_from(i).expect("index"))
         .collect();
-    let ref_val = vec_f32(&run.fx, "post/cent_pr_nms_nonzero_val");
+    let ref_val = run.fx.f32_vec("post/cent_pr_nms_nonzero_val");
     let ours: Vec<f32> = run
         .out
         .cent_pr_nms
@@ -228,7 +215,7 @@ fn check_boxes(run: &Run) {
         run.name
     );
 
-    let ref_vox = vec_i64(fx, "boxes/voxel_flat_index");
+    let ref_vox = fx.i64_vec("boxes/voxel_flat_index");
     let our_vox: Vec<i64> = dets.voxel_index.iter().map(|&v| v as i64).collect();
     assert_eq!(
         our_vox,
@@ -251,7 +238,7 @@ fn check_boxes(run: &Run) {
         ("boxes_voxel/prob", boxes.iter().map(|b| b.prob).collect()),
     ];
     for (key, ours) in fields {
-        let r = vec_f32(fx, key);
+        let r = fx.f32_vec(key);
         let amax = max_abs(&r);
         let worst = ours
             .iter()
@@ -264,12 +251,12 @@ fn check_boxes(run: &Run) {
             run.name
         );
     }
-    let sem = vec_i64(fx, "boxes_voxel/sem_id");
+    let sem = fx.i64_vec("boxes_voxel/sem_id");
     let our_sem: Vec<i64> = boxes.iter().map(|b| b.sem_id as i64).collect();
     assert_eq!(our_sem, sem[..n_valid], "{}: classes", run.name);
 
     // raw rows, padding included (inst_id / sem_id exact, the rest within tolerance)
-    let raw = vec_f32(fx, "boxes_voxel/raw34");
+    let raw = fx.f32_vec("boxes_voxel/raw34");
     let amax = max_abs(
         &raw.iter()
             .copied()
@@ -293,7 +280,7 @@ fn check_boxes(run: &Run) {
         run.name
     );
 
-    let probs = vec_f32(fx, "boxes/probs_full");
+    let probs = fx.f32_vec("boxes/probs_full");
     let nc = run.cfg.num_classes;
     let mut worst = 0f64;
     for (i, cp) in dets.class_probs.iter().enumerate() {

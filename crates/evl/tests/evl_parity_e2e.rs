@@ -11,7 +11,7 @@ mod common;
 
 use std::collections::BTreeMap;
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::{Device, Tensor};
 use common::fixtures::{self, Fixture, FixtureSet};
 use egovox_evl::config::{EvlConfig, FreeSpaceMode};
 use egovox_evl::lifter::SnippetGeometry;
@@ -63,42 +63,6 @@ fn run(set: &FixtureSet, model: &ReleasedEvl) -> ReleasedForward {
         .unwrap_or_else(|e| panic!("{}: {e}", set.name))
 }
 
-fn rel(fx: &Fixture, set: &str, name: &str, actual: &Tensor, tol: f64) {
-    let c = fx
-        .compare(name, actual)
-        .unwrap_or_else(|e| panic!("{set}: {e}"));
-    println!("{set}: {c} (tol rel {tol:.0e})");
-    assert!(c.rel() <= tol, "{set}: {c} exceeds rel tol {tol:e}");
-}
-
-fn abs(fx: &Fixture, set: &str, name: &str, actual: &Tensor, tol: f64) {
-    let c = fx
-        .compare(name, actual)
-        .unwrap_or_else(|e| panic!("{set}: {e}"));
-    println!("{set}: {c} (tol abs {tol:.0e})");
-    assert!(c.max_abs_diff <= tol, "{set}: {c} exceeds abs tol {tol:e}");
-}
-
-fn exact(fx: &Fixture, set: &str, name: &str, actual: &Tensor) {
-    let c = fx
-        .compare(name, actual)
-        .unwrap_or_else(|e| panic!("{set}: {e}"));
-    println!("{set}: {c} (exact)");
-    assert_eq!(c.mismatches, 0, "{set}: {c}");
-}
-
-fn vec_f32(fx: &Fixture, key: &str) -> Vec<f32> {
-    fx.full_f32(key)
-        .and_then(|t| Ok(t.flatten_all()?.to_vec1()?))
-        .unwrap_or_else(|e| panic!("{key}: {e}"))
-}
-
-fn vec_i64(fx: &Fixture, key: &str) -> Vec<i64> {
-    fx.raw(key)
-        .and_then(|t| Ok(t.flatten_all()?.to_dtype(DType::I64)?.to_vec1()?))
-        .unwrap_or_else(|e| panic!("{key}: {e}"))
-}
-
 /// NMS maxima whose 5^3 window holds a competitor within 1e-5 (they may flip under float noise).
 fn near_ties(fx: &Fixture) -> usize {
     fx.diagnostics
@@ -113,28 +77,26 @@ fn check_2d_and_lifter(set: &FixtureSet, out: &ReleasedForward) {
     let t = out.feat2d.dim(0).expect("T");
     for (k, b) in [2, 5, 8, 11].iter().enumerate() {
         let f0 = out.vit_feats[k].get(0).expect("frame 0");
-        rel(fx, s, &format!("dino/feat_layer{b}_f0"), &f0, 1e-4);
+        fx.assert_rel(s, &format!("dino/feat_layer{b}_f0"), &f0, 1e-4);
     }
-    rel(
-        fx,
+    fx.assert_rel(
         s,
         "dpt/feat2d_upsampled_f0",
         &out.feat2d.get(0).expect("f0"),
         1e-4,
     );
-    rel(
-        fx,
+    fx.assert_rel(
         s,
         "dpt/feat2d_upsampled_flast",
         &out.feat2d.get(t - 1).expect("flast"),
         1e-4,
     );
     let l = &out.lifted;
-    exact(fx, s, "lifter/vox_valid_per_frame", &l.valid_per_frame);
-    exact(fx, s, "lifter/counts", &l.counts);
-    exact(fx, s, "lifter/point_mask", &l.point_mask);
-    exact(fx, s, "lifter/free_mask", &l.free_mask);
-    abs(fx, s, "lifter/voxel_feat", &l.voxel_feat, 1e-3);
+    fx.assert_exact(s, "lifter/vox_valid_per_frame", &l.valid_per_frame);
+    fx.assert_exact(s, "lifter/counts", &l.counts);
+    fx.assert_exact(s, "lifter/point_mask", &l.point_mask);
+    fx.assert_exact(s, "lifter/free_mask", &l.free_mask);
+    fx.assert_abs(s, "lifter/voxel_feat", &l.voxel_feat, 1e-3);
 }
 
 fn check_3d(set: &FixtureSet, out: &ReleasedForward) {
@@ -151,7 +113,7 @@ fn check_3d(set: &FixtureSet, out: &ReleasedForward) {
         ("neck/fpn1", &n.fpn1),
         ("neck/out", &n.fpn1),
     ] {
-        rel(fx, s, name, &strip(t), 1e-4);
+        fx.assert_rel(s, name, &strip(t), 1e-4);
     }
     let h = &out.heads;
     for (name, t) in [
@@ -164,15 +126,15 @@ fn check_3d(set: &FixtureSet, out: &ReleasedForward) {
         ("head/bbox_pr", &h.bbox_pr),
         ("head/clas_pr", &h.clas_pr),
     ] {
-        rel(fx, s, name, &strip(t), 1e-4);
+        fx.assert_rel(s, name, &strip(t), 1e-4);
     }
 }
 
 /// NMS maxima as a set: only near-ties may differ; the values at common maxima within 1e-4.
 fn check_nms(set: &FixtureSet, out: &ReleasedForward) {
     let fx = &set.outputs;
-    let ref_idx = vec_i64(fx, "post/cent_pr_nms_nonzero_idx");
-    let ref_val = vec_f32(fx, "post/cent_pr_nms_nonzero_val");
+    let ref_idx = fx.i64_vec("post/cent_pr_nms_nonzero_idx");
+    let ref_val = fx.f32_vec("post/cent_pr_nms_nonzero_val");
     let ours: Vec<f32> = out
         .cent_pr_nms
         .flatten_all()
@@ -213,13 +175,13 @@ fn check_boxes(set: &FixtureSet, out: &ReleasedForward) {
         .into_iter()
         .map(|b| (b.voxel_index, b))
         .collect();
-    let ref_vox = vec_i64(fx, "boxes/voxel_flat_index");
-    let ref_prob = vec_f32(fx, "boxes_voxel/prob");
-    let ref_centre = vec_f32(fx, "boxes_voxel/centre");
-    let ref_size = vec_f32(fx, "boxes_voxel/size");
-    let ref_yaw = vec_f32(fx, "boxes_voxel/yaw");
-    let ref_sem = vec_i64(fx, "boxes_voxel/sem_id");
-    let ref_world = vec_f32(fx, "boxes_world/centre");
+    let ref_vox = fx.i64_vec("boxes/voxel_flat_index");
+    let ref_prob = fx.f32_vec("boxes_voxel/prob");
+    let ref_centre = fx.f32_vec("boxes_voxel/centre");
+    let ref_size = fx.f32_vec("boxes_voxel/size");
+    let ref_yaw = fx.f32_vec("boxes_voxel/yaw");
+    let ref_sem = fx.i64_vec("boxes_voxel/sem_id");
+    let ref_world = fx.f32_vec("boxes_world/centre");
     let n_ref = ref_vox.iter().filter(|&&v| v >= 0).count();
     // A box whose probability is this close to the last kept one may trade places with a box
     // just below the cut (README: 128th/129th differ by 5e-4 in lite_T2).

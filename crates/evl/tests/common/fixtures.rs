@@ -303,6 +303,55 @@ pub struct FixtureSet {
     pub outputs: Fixture,
 }
 
+/// Assertions of a parity test against one fixture; `set` names the fixture set in messages,
+/// and every comparison is printed with its tolerance.
+impl Fixture {
+    /// Asserts `max |d| <= rel_tol * abs-max` of the reference tensor `name`; returns the ratio.
+    pub fn assert_rel(&self, set: &str, name: &str, actual: &Tensor, rel_tol: f64) -> f64 {
+        let c = self
+            .compare(name, actual)
+            .unwrap_or_else(|e| panic!("{set}: {e}"));
+        println!("{set}: {c} (tol rel {rel_tol:.0e})");
+        assert!(c.rel() <= rel_tol, "{set}: {c} exceeds rel tol {rel_tol:e}");
+        c.rel()
+    }
+
+    /// Asserts `max |d| <= abs_tol` against the reference tensor `name`.
+    pub fn assert_abs(&self, set: &str, name: &str, actual: &Tensor, abs_tol: f64) {
+        let c = self
+            .compare(name, actual)
+            .unwrap_or_else(|e| panic!("{set}: {e}"));
+        println!("{set}: {c} (tol abs {abs_tol:.0e})");
+        assert!(
+            c.max_abs_diff <= abs_tol,
+            "{set}: {c} exceeds abs tol {abs_tol:e}"
+        );
+    }
+
+    /// Asserts bit-for-bit equality with the reference tensor `name` (masks, counts, validity).
+    pub fn assert_exact(&self, set: &str, name: &str, actual: &Tensor) {
+        let c = self
+            .compare(name, actual)
+            .unwrap_or_else(|e| panic!("{set}: {e}"));
+        println!("{set}: {c} (exact)");
+        assert_eq!(c.mismatches, 0, "{set}: {c}");
+    }
+
+    /// The full tensor `key` as a flat f32 vector (panics with the key when it cannot be).
+    pub fn f32_vec(&self, key: &str) -> Vec<f32> {
+        self.full_f32(key)
+            .and_then(|t| Ok(t.flatten_all()?.to_vec1()?))
+            .unwrap_or_else(|e| panic!("{key}: {e}"))
+    }
+
+    /// The stored tensor `key` as a flat i64 vector (panics with the key when it cannot be).
+    pub fn i64_vec(&self, key: &str) -> Vec<i64> {
+        self.raw(key)
+            .and_then(|t| Ok(t.flatten_all()?.to_dtype(DType::I64)?.to_vec1()?))
+            .unwrap_or_else(|e| panic!("{key}: {e}"))
+    }
+}
+
 /// Names of all `<name>_inputs.safetensors` files in `dir` that have a matching
 /// `<name>_outputs.safetensors`, sorted.
 pub fn discover_sets(dir: &Path) -> Result<Vec<String>, FixtureError> {
