@@ -1,16 +1,19 @@
-//! Per-stage wall times and GFLOP/s of the EVL `cpu` and `lite` models on one snippet.
+//! Per-stage wall times and GFLOP/s of the EVL `cpu`, `lite` and `release` models on one snippet.
 //!
 //! Input: 10 frames of 240x240 RGB (cameras, poses and semi-dense points) of a simulated scene,
 //! batch 1. `cpu` runs `CpuEvl` (trained weights from `models/evl-cpu.safetensors` when present,
-//! else its seeded init) with both heads; `lite` chains the released modules (DINOv2 ViT-B/14,
-//! DPT, lifter, masks, inverted-bottleneck FPN neck, fused heads, decoding) with rule-built
-//! weights (`weights::rule_tensor`), which change neither the FLOPs nor the times of the dense
-//! stages. Each stage: median, min and max of N timed runs after one warm-up run. FLOPs come
+//! else its seeded init) with both heads; `lite` and `release` chain the released modules
+//! (DINOv2 ViT-B/14, DPT, lifter, masks, inverted-bottleneck FPN neck, fused heads, decoding) of
+//! their builtin configs with rule-built weights (`weights::rule_tensor`), which change neither
+//! the FLOPs nor the times of the dense stages. Each stage: median, min and max of N timed runs after one warm-up run. FLOPs come
 //! from `egovox_evl::flops` (2 per multiply-add; elementwise ops not counted).
 //!
 //! Usage: `cargo bench -p egovox-evl --bench stages -- [--stage-reps N] [--cpu-reps N]
-//! [--lite-reps N] [--only cpu|lite]`; `EGOVOX_STAGE_REPS=N` is the same as `--stage-reps N`
-//! (default: 9 runs for cpu, 3 for lite). Cargo's own `--bench` argument is ignored.
+//! [--lite-reps N] [--release-reps N] [--only cpu|lite|release]`; `EGOVOX_STAGE_REPS=N` is the
+//! same as `--stage-reps N` (default: 9 runs for cpu, 3 for lite, 1 for release). `release`
+//! (96^3 grid, a 2.3 GB per-frame lifted volume, about a minute a run on two cores) runs only
+//! when asked for (`--only release` or `--release-reps N`). Cargo's own `--bench` argument is
+//! ignored.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -40,6 +43,8 @@ const END_FRAME: usize = 19;
 struct Opts {
     cpu_reps: usize,
     lite_reps: usize,
+    /// Runs of `release`; None: not run unless `--only release`.
+    release_reps: Option<usize>,
     only: Option<String>,
 }
 
@@ -47,6 +52,7 @@ fn parse_opts() -> Result<Opts> {
     let mut opts = Opts {
         cpu_reps: 9,
         lite_reps: 3,
+        release_reps: None,
         only: None,
     };
     if let Ok(v) = std::env::var("EGOVOX_STAGE_REPS") {
@@ -67,8 +73,12 @@ fn parse_opts() -> Result<Opts> {
             }
             "--cpu-reps" => opts.cpu_reps = count()?,
             "--lite-reps" => opts.lite_reps = count()?,
+            "--release-reps" => opts.release_reps = Some(count()?),
             "--only" => {
-                let v = it.next().context("--only needs cpu or lite")?;
+                let v = it.next().context("--only needs cpu, lite or release")?;
+                if !["cpu", "lite", "release"].contains(&v.as_str()) {
+                    bail!("--only {v}: expected cpu, lite or release");
+                }
                 opts.only = Some(v.clone());
             }
             _ => {} // `--bench` from cargo
@@ -311,17 +321,18 @@ fn bench_cpu(snippet: &Snippet, reps: usize) -> Result<()> {
     Ok(())
 }
 
-fn bench_lite(snippet: &Snippet, reps: usize) -> Result<()> {
-    let cfg = EvlConfig::builtin("lite")?;
+/// `variant` (`lite` or `release`): the released modules of its builtin config, stage by stage.
+fn bench_released(variant: &str, snippet: &Snippet, reps: usize) -> Result<()> {
+    let cfg = EvlConfig::builtin(variant)?;
     let EncoderConfig::Dinov2(vit_cfg) = &cfg.encoder else {
-        bail!("the lite config must use DINOv2");
+        bail!("the {variant} config must use DINOv2");
     };
     let UpsamplerConfig::Dpt {
         hidden_dim,
         out_dim,
     } = cfg.upsampler
     else {
-        bail!("the lite config must use the DPT");
+        bail!("the {variant} config must use the DPT");
     };
     let dev = Device::Cpu;
     let t_build = Instant::now();
@@ -383,7 +394,7 @@ fn bench_lite(snippet: &Snippet, reps: usize) -> Result<()> {
         dpt_f.resample as f64 / 1e9
     );
     println!(
-        "lite: {t} frames {h}x{w} RGB, grid {dims:?}, F={out_dim}, weights: rule-built \
+        "{variant}: {t} frames {h}x{w} RGB, grid {dims:?}, F={out_dim}, weights: rule-built \
          ({build_s:.1} s to generate)"
     );
 
@@ -475,7 +486,7 @@ fn bench_lite(snippet: &Snippet, reps: usize) -> Result<()> {
 
         let total = secs(t_all);
         eprintln!(
-            "  lite run {rep}{}: {total:.1} s",
+            "  {variant} run {rep}{}: {total:.1} s",
             if rep == 0 { " (warm-up)" } else { "" }
         );
         if rep == 0 {
@@ -500,8 +511,19 @@ fn bench_lite(snippet: &Snippet, reps: usize) -> Result<()> {
         "NMS + top-{}: {boxes} boxes (rule weights)",
         cfg.decoding.top_k
     );
-    print_table("lite", &stages, &totals);
+    print_table(variant, &stages, &totals);
+    if let Some(mb) = peak_rss_mb() {
+        println!("peak RSS of the process so far: {mb:.0} MB");
+    }
     Ok(())
+}
+
+/// The process's peak resident set (`VmHWM` of /proc/self/status), MB; None off Linux.
+fn peak_rss_mb() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
 }
 
 fn main() -> Result<()> {
@@ -511,11 +533,12 @@ fn main() -> Result<()> {
     let snippet = rgb_snippet()?;
     println!(
         "EVL per-stage benchmark: {} rayon threads, {} CPUs, load average {load_start} at start; \
-         median of N runs after 1 warm-up (cpu N={}, lite N={})",
+         median of N runs after 1 warm-up (cpu N={}, lite N={}, release N={})",
         rayon::current_num_threads(),
         std::thread::available_parallelism().map_or(1, |n| n.get()),
         opts.cpu_reps,
-        opts.lite_reps
+        opts.lite_reps,
+        opts.release_reps.unwrap_or(1)
     );
     println!(
         "GFLOP: 2 per multiply-add of convs, linears and matmuls (attention QK^T and AV included); \
@@ -527,7 +550,10 @@ fn main() -> Result<()> {
         bench_cpu(&snippet, opts.cpu_reps)?;
     }
     if want("lite") {
-        bench_lite(&snippet, opts.lite_reps)?;
+        bench_released("lite", &snippet, opts.lite_reps)?;
+    }
+    if opts.only.as_deref() == Some("release") || opts.release_reps.is_some() {
+        bench_released("release", &snippet, opts.release_reps.unwrap_or(1).max(1))?;
     }
     println!(
         "load average {} at the end; took {:.0} s",
