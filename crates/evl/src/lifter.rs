@@ -12,6 +12,7 @@
 use candle_core::{DType, Tensor};
 use egovox_geom::{CameraTw, PoseTw};
 use nalgebra::Vector3;
+use rayon::prelude::*;
 
 use crate::config::{FreeSpaceMode, LifterConfig};
 use crate::weights::{fnv1a64, rule_u_s};
@@ -76,12 +77,18 @@ pub struct LifterOutput {
     pub pts_world: Tensor,
 }
 
-/// Bilinear sampling positions and weights of one frame (grid_sample convention).
-struct FrameSamples {
-    idx: [Vec<u32>; 4],
-    w: [Vec<f32>; 4],
-    valid: Vec<u8>,
+/// The four bilinear taps of one voxel in one frame (grid_sample convention): flat pixel
+/// indices and weights; all zero for a voxel the frame does not see and for taps past the far
+/// border (weight 0 there), as the reference samples them.
+#[derive(Clone, Copy)]
+struct VoxelTaps {
+    idx: [u32; 4],
+    w: [f32; 4],
+    valid: bool,
 }
+
+/// Voxels per parallel task of the lifting.
+const LIFT_CHUNK: usize = 512;
 
 /// The EVL lifter (geometry only; its DPT head is a separate module).
 pub struct Lifter {
@@ -122,47 +129,46 @@ impl Lifter {
     }
 
     /// Projects every voxel centre into a frame and prepares the 4 bilinear taps.
-    fn frame_samples(
+    /// The taps of the voxel centre `pw` (world frame) in the camera `cam` (scaled to the
+    /// feature map of `hf x wf`).
+    fn voxel_taps(
         cam: &CameraTw,
         t_cam_world: &PoseTw,
-        centres_world: &[Vector3<f64>],
+        pw: &Vector3<f64>,
         hf: usize,
         wf: usize,
-    ) -> FrameSamples {
-        let n = centres_world.len();
-        let mut s = FrameSamples {
-            idx: std::array::from_fn(|_| vec![0u32; n]),
-            w: std::array::from_fn(|_| vec![0f32; n]),
-            valid: vec![0u8; n],
+    ) -> VoxelTaps {
+        let mut s = VoxelTaps {
+            idx: [0; 4],
+            w: [0.0; 4],
+            valid: false,
         };
+        let pc = t_cam_world.transform(pw);
+        let uv = cam.project(&pc);
+        if !cam.is_valid(uv, pc.z) {
+            return s;
+        }
+        s.valid = true;
         let (wf_f, hf_f) = (wf as f32, hf as f32);
-        for (i, pw) in centres_world.iter().enumerate() {
-            let pc = t_cam_world.transform(pw);
-            let uv = cam.project(&pc);
-            if !cam.is_valid(uv, pc.z) {
-                continue;
-            }
-            s.valid[i] = 1;
-            // grid_sample(align_corners=False, border): normalise by size/2, unnormalise with
-            // ((x + 1) * W - 1) / 2 = u - 0.5, clamp to [0, W-1]; same f32 steps as the reference.
-            let gx = uv[0] as f32 / (cam.width as f32 / 2.0) - 1.0;
-            let gy = uv[1] as f32 / (cam.height as f32 / 2.0) - 1.0;
-            let ix = (((gx + 1.0) * wf_f - 1.0) / 2.0).clamp(0.0, wf_f - 1.0);
-            let iy = (((gy + 1.0) * hf_f - 1.0) / 2.0).clamp(0.0, hf_f - 1.0);
-            let (x0, y0) = (ix.floor(), iy.floor());
-            let (x1, y1) = (x0 + 1.0, y0 + 1.0);
-            let taps = [
-                (x0, y0, (x1 - ix) * (y1 - iy)),
-                (x1, y0, (ix - x0) * (y1 - iy)),
-                (x0, y1, (x1 - ix) * (iy - y0)),
-                (x1, y1, (ix - x0) * (iy - y0)),
-            ];
-            for (k, (x, y, w)) in taps.into_iter().enumerate() {
-                // Out-of-bounds taps (only at the far border, with weight 0) contribute nothing.
-                if x < wf_f && y < hf_f {
-                    s.idx[k][i] = y as u32 * wf as u32 + x as u32;
-                    s.w[k][i] = w;
-                }
+        // grid_sample(align_corners=False, border): normalise by size/2, unnormalise with
+        // ((x + 1) * W - 1) / 2 = u - 0.5, clamp to [0, W-1]; same f32 steps as the reference.
+        let gx = uv[0] as f32 / (cam.width as f32 / 2.0) - 1.0;
+        let gy = uv[1] as f32 / (cam.height as f32 / 2.0) - 1.0;
+        let ix = (((gx + 1.0) * wf_f - 1.0) / 2.0).clamp(0.0, wf_f - 1.0);
+        let iy = (((gy + 1.0) * hf_f - 1.0) / 2.0).clamp(0.0, hf_f - 1.0);
+        let (x0, y0) = (ix.floor(), iy.floor());
+        let (x1, y1) = (x0 + 1.0, y0 + 1.0);
+        let taps = [
+            (x0, y0, (x1 - ix) * (y1 - iy)),
+            (x1, y0, (ix - x0) * (y1 - iy)),
+            (x0, y1, (x1 - ix) * (iy - y0)),
+            (x1, y1, (ix - x0) * (iy - y0)),
+        ];
+        for (k, (x, y, w)) in taps.into_iter().enumerate() {
+            // Out-of-bounds taps (only at the far border, with weight 0) contribute nothing.
+            if x < wf_f && y < hf_f {
+                s.idx[k] = y as u32 * wf as u32 + x as u32;
+                s.w[k] = w;
             }
         }
         s
@@ -350,39 +356,67 @@ impl Lifter {
             .map(|p| t_world_voxel.transform(p))
             .collect();
 
-        let mut sum: Option<Tensor> = None;
+        // Each frame's sample of a voxel is `((f0 w0 + f1 w1) + f2 w2) + f3 w3` over its four
+        // taps and the sum over frames runs in frame order: the reference's tensor arithmetic,
+        // element by element, computed per voxel (channel-last, voxels in parallel) so that no
+        // `C x N` tap tensor is ever materialised.
+        let mut sum = vec![0f32; nvox * c];
+        let mut last = vec![0f32; nvox * c];
         let mut count = vec![0f32; nvox];
-        let mut valid_all = Vec::with_capacity(t * nvox);
-        let mut feats_last = None;
+        let mut valid_all = vec![0u8; t * nvox];
         for (f, (cam, t_wc)) in input.cams.iter().zip(&ts_world_cam).enumerate() {
             // The camera is rescaled to the feature map (reference `CameraTW.scale_to`).
             let cam = cam.scale(wf as f64 / cam.width, hf as f64 / cam.height);
-            let s = Self::frame_samples(&cam, &t_wc.inverse(), &centres_world, hf, wf);
-            let fmap = input.feat2d.get(f)?.reshape((c, hf * wf))?;
-            let mut sampled: Option<Tensor> = None;
-            for k in 0..4 {
-                let idx = Tensor::from_slice(&s.idx[k], nvox, &dev)?;
-                let w = Tensor::from_slice(&s.w[k], (1, nvox), &dev)?;
-                let tap = fmap.index_select(&idx, 1)?.broadcast_mul(&w)?;
-                sampled = Some(match sampled {
-                    None => tap,
-                    Some(acc) => (acc + tap)?,
+            let t_cw = t_wc.inverse();
+            let fmap: Vec<f32> = input
+                .feat2d
+                .get(f)?
+                .permute((1, 2, 0))?
+                .flatten_all()?
+                .to_vec1()?;
+            let (first, is_last) = (f == 0, f == t - 1);
+            let valid_f = &mut valid_all[f * nvox..(f + 1) * nvox];
+            sum.par_chunks_mut(LIFT_CHUNK * c)
+                .zip(last.par_chunks_mut(LIFT_CHUNK * c))
+                .zip(valid_f.par_chunks_mut(LIFT_CHUNK))
+                .zip(count.par_chunks_mut(LIFT_CHUNK))
+                .enumerate()
+                .for_each(|(k, (((acc, lastv), valid), cnt))| {
+                    let mut sampled = vec![0f32; c];
+                    for j in 0..valid.len() {
+                        let i = k * LIFT_CHUNK + j;
+                        let s = Self::voxel_taps(&cam, &t_cw, &centres_world[i], hf, wf);
+                        valid[j] = u8::from(s.valid);
+                        cnt[j] += f32::from(u8::from(s.valid));
+                        let row = |q: usize| {
+                            let p = s.idx[q] as usize * c;
+                            &fmap[p..p + c]
+                        };
+                        let (r0, r1, r2, r3) = (row(0), row(1), row(2), row(3));
+                        for (ch, x) in sampled.iter_mut().enumerate() {
+                            *x = ((r0[ch] * s.w[0] + r1[ch] * s.w[1]) + r2[ch] * s.w[2])
+                                + r3[ch] * s.w[3];
+                        }
+                        let a = &mut acc[j * c..(j + 1) * c];
+                        if first {
+                            a.copy_from_slice(&sampled);
+                        } else {
+                            for (a, x) in a.iter_mut().zip(&sampled) {
+                                *a += *x;
+                            }
+                        }
+                        if is_last {
+                            lastv[j * c..(j + 1) * c].copy_from_slice(&sampled);
+                        }
+                    }
                 });
-            }
-            let sampled = sampled.ok_or_else(|| LifterError::Input("no taps".to_string()))?;
-            for (cnt, &v) in count.iter_mut().zip(&s.valid) {
-                *cnt += f32::from(v);
-            }
-            valid_all.extend_from_slice(&s.valid);
-            if f == t - 1 {
-                feats_last = Some(sampled.reshape((c, nd, nh, nw))?);
-            }
-            sum = Some(match sum {
-                None => sampled,
-                Some(acc) => (acc + sampled)?,
-            });
         }
-        let sum = sum.ok_or_else(|| LifterError::Input("empty snippet".to_string()))?;
+        // Channel-first, as the reference's volumes.
+        let channels_first = |v: Vec<f32>| -> Result<Tensor, LifterError> {
+            Ok(Tensor::from_vec(v, (nvox, c), &dev)?.t()?.contiguous()?)
+        };
+        let sum = channels_first(sum)?;
+        let feats_last = channels_first(last)?.reshape((c, nd, nh, nw))?;
         let counts = Tensor::from_vec(count.clone(), (nd, nh, nw), &dev)?;
         // Masked mean: count 0 -> divide by 1 (the sum is 0 there anyway).
         let denom: Vec<f32> = count.iter().map(|&n| n.max(1.0)).collect();
@@ -403,8 +437,7 @@ impl Lifter {
             voxel_feat,
             counts,
             valid_per_frame: Tensor::from_vec(valid_all, (t, nd, nh, nw), &dev)?,
-            feats_last: feats_last
-                .ok_or_else(|| LifterError::Input("empty snippet".to_string()))?,
+            feats_last,
             point_mask: point_mask.squeeze(0)?,
             free_mask: free_mask.squeeze(0)?,
             t_world_voxel,
