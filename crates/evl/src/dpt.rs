@@ -8,9 +8,26 @@
 //! ReLU, x2, 1x1 conv. Weights under `backbone3d.head` of the reference state_dict.
 
 use candle_core::{D, Module, Result, Tensor};
-use candle_nn::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig, VarBuilder};
+use candle_nn::{ConvTranspose2d, ConvTranspose2dConfig, VarBuilder};
 
 use crate::vit::{bilinear_matrix_align_corners, resample_separable};
+
+/// A 2D convolution run by egovox-ops' conv3d kernels on a depth-1 volume (`k x k` taps as
+/// `1 x k x k`), which reach several times candle's CPU conv2d rate on the DPT's 256-channel
+/// maps; off the CPU the same op takes candle's path. Weights and bias as PyTorch's `Conv2d`.
+#[derive(Debug, Clone)]
+struct Conv2d {
+    /// `C_out x C_in x 1 x k x k`.
+    weight: Tensor,
+    bias: Tensor,
+    cfg: egovox_ops::Conv3dConfig,
+}
+
+impl Module for Conv2d {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        egovox_ops::conv3d(&x.unsqueeze(2)?, &self.weight, Some(&self.bias), self.cfg)?.squeeze(2)
+    }
+}
 
 fn conv2d(
     c_in: usize,
@@ -20,16 +37,14 @@ fn conv2d(
     padding: usize,
     vb: VarBuilder,
 ) -> Result<Conv2d> {
-    let cfg = Conv2dConfig {
-        stride,
-        padding,
-        ..Default::default()
-    };
-    Ok(Conv2d::new(
-        vb.get((c_out, c_in, k, k), "weight")?,
-        Some(vb.get(c_out, "bias")?),
-        cfg,
-    ))
+    Ok(Conv2d {
+        weight: vb.get((c_out, c_in, k, k), "weight")?.unsqueeze(2)?,
+        bias: vb.get(c_out, "bias")?,
+        cfg: egovox_ops::Conv3dConfig {
+            stride: [1, stride, stride],
+            padding: [0, padding, padding],
+        },
+    })
 }
 
 fn conv_transpose2d(
