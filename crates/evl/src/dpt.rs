@@ -13,8 +13,9 @@ use candle_nn::{ConvTranspose2d, ConvTranspose2dConfig, VarBuilder};
 use crate::vit::{bilinear_matrix_align_corners, resample_separable};
 
 /// A 2D convolution run by egovox-ops' conv3d kernels on a depth-1 volume (`k x k` taps as
-/// `1 x k x k`), which reach several times candle's CPU conv2d rate on the DPT's 256-channel
-/// maps; off the CPU the same op takes candle's path. Weights and bias as PyTorch's `Conv2d`.
+/// `1 x k x k`), faster than candle's CPU conv2d on the DPT's 256-channel maps (measured in
+/// docs/BENCHMARKS.md); off the CPU the same op takes candle's path. Weights and bias as
+/// PyTorch's `Conv2d`.
 #[derive(Debug, Clone)]
 struct Conv2d {
     /// `C_out x C_in x 1 x k x k`.
