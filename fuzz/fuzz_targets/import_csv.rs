@@ -1,6 +1,6 @@
 //! The CSV readers of the Aria importers. The first byte picks the format; the rest is the file
-//! (for ADT: `3d_bounding_box.csv`, `scene_objects.csv` and `instances.json`, split at NUL
-//! bytes). The readers only take paths, so the input goes through a scratch file.
+//! (for ADT: `3d_bounding_box.csv`, `scene_objects.csv` and `instances.json`; for AEO: the same
+//! two under `scene/`, `scene/instances.csv` and the RGB 2D boxes; split at NUL bytes). The readers only take paths, so the input goes through a scratch file.
 //!
 //! Checked beyond "no panic": what a reader returns satisfies what it promises (boxes that pass
 //! validation, trajectories sorted by time with valid poses, filtered points, sorted
@@ -10,11 +10,11 @@
 
 use std::collections::HashSet;
 
-use egovox_fuzz::{remove_file, scratch_subdir, selector, split_parts, write_file};
-use egovox_import::fuzzing;
 use egovox_aria::points::{self, EFM3D_MAX_DIST_STD, EFM3D_MAX_INV_DIST_STD};
 use egovox_aria::trajectory::{r_zup_yup_matrix, read_mps_trajectory};
 use egovox_aria::{Diagnostics, obb_csv, read_obb_csv};
+use egovox_fuzz::{remove_file, scratch_subdir, selector, split_parts, write_file};
+use egovox_import::fuzzing;
 use libfuzzer_sys::fuzz_target;
 
 fn obb(data: &[u8]) {
@@ -163,17 +163,57 @@ fn adt(data: &[u8]) {
     }
 }
 
+fn aeo(data: &[u8]) {
+    let dir = scratch_subdir("aeo");
+    std::fs::create_dir_all(dir.join("scene")).expect("cannot create the scene sub-folder");
+    let parts = split_parts(data, 4);
+    let names = [
+        "scene/3d_bounding_box.csv",
+        "scene/scene_objects.csv",
+        "scene/instances.csv",
+        "sensor_0_2d_bounding_box.csv",
+    ];
+    for (i, name) in names.iter().enumerate() {
+        match parts.get(i) {
+            Some(p) => {
+                write_file(&dir, name, p);
+            }
+            None => remove_file(&dir, name),
+        }
+    }
+    let mut diag = Diagnostics::new(false);
+    if let Ok((groups, visible)) = fuzzing::aeo_ground_truth(&dir, 0, &mut diag) {
+        for (t, boxes) in &groups {
+            for b in boxes {
+                assert!(b.to_obb().is_ok(), "time {t}: invalid AEO box {b:?}");
+                assert!(b.class_id >= 0, "time {t}: AEO box without an EFM class");
+            }
+        }
+        assert!(
+            visible.windows(2).all(|w| w[0].0 < w[1].0),
+            "visibility out of order"
+        );
+        for (_, ids) in &visible {
+            assert!(
+                ids.windows(2).all(|w| w[0] < w[1]),
+                "visible ids not sorted and unique"
+            );
+        }
+    }
+}
+
 fuzz_target!(|data: &[u8]| {
     let Some((sel, rest)) = selector(data) else {
         return;
     };
-    match sel % 6 {
+    match sel % 7 {
         0 => obb(rest),
         1 => trajectory(rest),
         2 => semidense(rest, "semidense_points.csv"),
         // The shipped format is gzip-compressed.
         3 => semidense(rest, "semidense_points.csv.gz"),
         4 => observations(rest),
-        _ => adt(rest),
+        5 => adt(rest),
+        _ => aeo(rest),
     }
 });

@@ -62,7 +62,6 @@ impl CsvReader {
     }
 
     /// Header column names.
-    #[cfg(test)]
     pub fn header(&self) -> &[String] {
         &self.header
     }
@@ -88,6 +87,32 @@ impl CsvReader {
                 column: names.join("` or `"),
                 header: self.header.join(","),
             })
+    }
+
+    /// Indices of `names` when the header has them all; else, when the header has at least as
+    /// many columns, the first `names.len()` positions (efm3d reads its GT CSVs by position and
+    /// skips the header, whatever it says). The flag says which: true = by position.
+    pub fn columns_or_positions(&self, names: &[&str]) -> Result<(Vec<usize>, bool), FormatError> {
+        if let Some(ix) = names
+            .iter()
+            .map(|n| self.find(n))
+            .collect::<Option<Vec<_>>>()
+        {
+            return Ok((ix, false));
+        }
+        if self.header.len() >= names.len() {
+            return Ok(((0..names.len()).collect(), true));
+        }
+        Err(FormatError::MissingColumn {
+            path: self.path.clone(),
+            line: 1,
+            column: format!(
+                "{} columns ({}), named or by position",
+                names.len(),
+                names.join(",")
+            ),
+            header: self.header.join(","),
+        })
     }
 
     /// Index of an optional column.

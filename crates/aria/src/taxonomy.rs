@@ -84,6 +84,28 @@ pub const ATEK_TO_EFM: &[(&str, &str)] = &[
     ("window", "window"),
 ];
 
+/// AEO's category names and the EFM class each becomes: efm3d's
+/// `config/taxonomy/aeo_to_efm.csv` (AEO name, EFM name; the EFM id is the name's `sem_id`).
+/// efm3d keeps only the objects whose prototype is one of these names.
+pub const AEO_TO_EFM: &[(&str, &str)] = &[
+    ("Chair", "chair"),
+    ("Couch", "sofa"),
+    ("Table", "table"),
+    ("Bed", "bed"),
+    ("WallArt", "picture_frame"),
+    ("Plant", "flower_pot"),
+    ("Window", "window"),
+    ("Mirror", "mirror"),
+    ("Lamp", "lamp"),
+];
+
+/// The EFM class (`sem_id`, name) of an AEO prototype name with [`AEO_TO_EFM`] (exact names,
+/// as efm3d looks them up); None for a name outside the mapping.
+pub fn map_aeo_category(name: &str) -> Option<(i32, &'static str)> {
+    let (_, efm) = AEO_TO_EFM.iter().find(|(a, _)| *a == name)?;
+    ase_class_id(efm).map(|id| (id, ASE_CLASSES[id as usize]))
+}
+
 /// What an ATEK category name becomes in the EFM taxonomy.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum AtekClass {
@@ -132,6 +154,19 @@ fn normalise(name: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// efm3d's aeo_to_efm.csv gives the ids chair 3, sofa 1, table 0, bed 4, picture_frame 21,
+    /// flower_pot 13, window 28, mirror 22, lamp 16; the names resolve to exactly those.
+    #[test]
+    fn aeo_names_map_to_efm3d_ids() {
+        let ids: Vec<i32> = AEO_TO_EFM
+            .iter()
+            .map(|(a, _)| map_aeo_category(a).expect("mapped").0)
+            .collect();
+        assert_eq!(ids, [3, 1, 0, 4, 21, 13, 28, 22, 16]);
+        assert_eq!(map_aeo_category("chair"), None, "exact names, as efm3d");
+        assert_eq!(map_aeo_category("Book"), None);
+    }
 
     #[test]
     fn taxonomy_ids_and_synonyms() {

@@ -22,15 +22,15 @@
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::path::Path;
 
-use egovox_geom::{Se3, se3_from_wxyz_t};
+use egovox_geom::Se3;
 use egovox_proto::{topics, v1};
-use nalgebra::{Translation3, Vector3};
 use serde_json::Value;
 
 use crate::ImportError;
+use crate::gt_objects::ObjectTables;
 use crate::mps::{check_gravity, factory_of, write_vrs_frame};
 use crate::report::ImportReport;
-use crate::sink::{Plan, Sink, prio, stream_rank};
+use crate::sink::{Plan, SceneItem, Sink, prio, stream_rank};
 use crate::{ImportKind, ImportOptions, frame_pose, source_dir};
 use egovox_aria::Diagnostics;
 use egovox_aria::calib::{self, rescale_to, stream_of_label};
@@ -135,30 +135,6 @@ pub fn import_adt(
     let id = options.recording_id_for(src, ImportKind::Adt);
     let mut sink = Sink::create(out, writer_options, &id, "adt", src)?;
     let mut planned = plan.into_sorted();
-    let write_boxes = |sink: &mut Sink, t: i64, item: SceneItem| match item {
-        SceneItem::Boxes(boxes) => {
-            let msg = v1::Boxes {
-                header: sink.header(topics::GT_OBBS, t),
-                boxes,
-                window_start_ns: 0,
-                window_end_ns: 0,
-                frame_id: "world".into(),
-                grid: None,
-            };
-            sink.write(topics::GT_OBBS, t, &msg)
-        }
-        SceneItem::Mesh(mut msg) => {
-            msg.header = sink.header(topics::GT_MESH, t);
-            sink.write(topics::GT_MESH, t, msg.as_ref())
-        }
-        SceneItem::Visible(instance_ids) => {
-            let msg = v1::Visibility {
-                header: sink.header(topics::GT_VISIBLE, t),
-                instance_ids,
-            };
-            sink.write(topics::GT_VISIBLE, t, &msg)
-        }
-    };
     if let Some(v) = vrs.as_mut() {
         let vrs_path = v.path().to_path_buf();
         let device = v.device.clone();
@@ -176,8 +152,8 @@ pub fn import_adt(
             };
             let key = (frame.t_ns, base + stream_rank(stream));
             while planned.peek().is_some_and(|(t, p, _, _)| (*t, *p) <= key) {
-                let (t, _, _, boxes) = planned.next().expect("peeked");
-                write_boxes(&mut sink, t, boxes)?;
+                let (t, _, _, item) = planned.next().expect("peeked");
+                item.write(&mut sink, t)?;
             }
             let src_path = if frame.source == VrsSource::Depth {
                 depth.clone().unwrap_or_else(|| vrs_path.clone())
@@ -221,8 +197,8 @@ pub fn import_adt(
             diag.input(&src_path).used += 1;
         }
     }
-    for (t, _, _, boxes) in planned {
-        write_boxes(&mut sink, t, boxes)?;
+    for (t, _, _, item) in planned {
+        item.write(&mut sink, t)?;
     }
     let summary = sink.finish()?;
     Ok(ImportReport::new(diag, "adt", src, out, summary))
@@ -283,13 +259,6 @@ fn write_depth(
         t_world_device: Some(pose.into()),
     };
     sink.write(&topic, frame.t_ns, &msg)
-}
-
-/// What the ADT importer writes besides frames.
-enum SceneItem {
-    Boxes(Vec<v1::OrientedBox>),
-    Visible(Vec<i64>),
-    Mesh(Box<v1::Mesh>),
 }
 
 /// The objects visible per frame time for `gt/visible`: every `object_uid` of
@@ -357,24 +326,9 @@ struct Instance {
     category: String,
 }
 
-/// Rows per object: (timestamp, value), -1 = static.
-type Timed<T> = HashMap<u64, Vec<(i64, T)>>;
-
-/// The value of an object at `t`: the row at exactly `t`, else the static row, else the latest
-/// row before `t`.
-fn value_at<T>(rows: &[(i64, T)], t: i64) -> Option<&T> {
-    rows.iter()
-        .find(|(ts, _)| *ts == t)
-        .or_else(|| rows.iter().find(|(ts, _)| *ts == -1))
-        .or_else(|| {
-            rows.iter()
-                .filter(|(ts, _)| *ts >= 0 && *ts <= t)
-                .max_by_key(|(ts, _)| *ts)
-        })
-        .map(|(_, v)| v)
-}
-
 /// Reads ADT's boxes, poses and instances and builds the `gt/obbs` messages (time, boxes).
+/// Categories map onto the ASE taxonomy where [`map_category`] knows them, else `class_id` -1
+/// and the ADT category; an object without an instance entry has class -1 and no name.
 pub(crate) fn read_adt_boxes(
     src: &Path,
     start_ns: i64,
@@ -393,111 +347,23 @@ pub(crate) fn read_adt_boxes(
         diag.note("no instances.json: every box has class_id -1 and no class name");
         HashMap::new()
     };
-
-    let boxes = read_box_extents(&box_path, diag)?;
-    let poses = read_object_poses(&pose_path, diag)?;
-
-    // Which objects get boxes.
-    let mut uids: Vec<u64> = poses
-        .keys()
-        .copied()
-        .filter(|u| boxes.contains_key(u))
-        .collect();
-    uids.sort_unstable();
-    let no_box = poses.keys().filter(|u| !boxes.contains_key(u)).count() as u64;
-    let no_pose: u64 = boxes
-        .iter()
-        .filter(|(u, _)| !poses.contains_key(u))
-        .map(|(_, rows)| rows.len() as u64)
-        .sum();
-    let pose_rows_no_box: u64 = poses
-        .iter()
-        .filter(|(u, _)| !boxes.contains_key(u))
-        .map(|(_, rows)| rows.len() as u64)
-        .sum();
-    diag.skipped(&box_path, "object without a pose", no_pose);
-    diag.skipped(&pose_path, "object without a 3D box", pose_rows_no_box);
-    if no_box > 0 {
-        diag.note(format!(
-            "{no_box} objects of scene_objects.csv have no 3D box and are not in gt/obbs"
-        ));
-    }
-    let used_boxes: u64 = uids.iter().map(|u| boxes[u].len() as u64).sum();
-    let used_poses: u64 = uids.iter().map(|u| poses[u].len() as u64).sum();
-    diag.input(&box_path).used += used_boxes;
-    diag.input(&pose_path).used += used_poses;
-
-    let mut times: BTreeSet<i64> = BTreeSet::new();
-    for u in &uids {
-        let pose_times = poses[u].iter().map(|(t, _)| *t);
-        let box_times = boxes[u].iter().map(|(t, _)| *t);
-        times.extend(pose_times.chain(box_times).filter(|t| *t >= 0));
-    }
-    if times.is_empty() {
-        times.insert(start_ns);
-    }
-    let r_zup = rotation_pose(r_zup_yup());
+    let tables = ObjectTables::read(&box_path, &pose_path, diag)?;
+    let mut classes = HashMap::new();
     let mut unknown_instances = BTreeSet::new();
-    let mut missing_at_time = 0u64;
-    let mut out = Vec::new();
-    for &t in &times {
-        let mut list = Vec::with_capacity(uids.len());
-        for &uid in &uids {
-            let (Some(t_wo), Some(e)) = (value_at(&poses[&uid], t), value_at(&boxes[&uid], t))
-            else {
-                missing_at_time += 1;
-                continue;
-            };
-            let centre = Vector3::new(
-                (e[0] + e[1]) / 2.0,
-                (e[2] + e[3]) / 2.0,
-                (e[4] + e[5]) / 2.0,
-            );
-            let size = Vector3::new(e[1] - e[0], e[3] - e[2], e[5] - e[4]);
-            let t_world_object = r_zup * t_wo * Translation3::from(centre);
-            let (class_id, class_name) = match instances.get(&uid) {
-                Some(inst) => match map_category(&inst.category) {
-                    Some((id, name)) => (id, name.to_string()),
-                    None => (-1, inst.category.clone()),
-                },
-                None => {
-                    unknown_instances.insert(uid);
-                    (-1, String::new())
-                }
-            };
-            let instance_id = i64::try_from(uid).map_err(|_| {
-                FormatError::parse(
-                    Location::file(&pose_path).with_column("object_uid"),
-                    format!("object uid {uid} does not fit in an i64 instance id"),
-                )
-            })?;
-            let b = v1::OrientedBox {
-                t_world_object: Some((&t_world_object).into()),
-                size: Some(size.into()),
-                class_id,
-                class_name,
-                instance_id,
-                probability: 1.0,
-                class_probs: Vec::new(),
-            };
-            // A pose far out plus a box centre can still overflow: checked like the nodes do.
-            if let Err(e) = b.to_obb() {
-                diag.skip_row(
-                    Location::file(&box_path).with_column("object_uid"),
-                    "invalid box",
-                    format!("object {uid} at {t}: {e}; box left out"),
-                )?;
-                continue;
+    for uid in tables.objects() {
+        let class = match instances.get(&uid) {
+            Some(inst) => match map_category(&inst.category) {
+                Some((id, name)) => (id, name.to_string()),
+                None => (-1, inst.category.clone()),
+            },
+            None => {
+                unknown_instances.insert(uid);
+                (-1, String::new())
             }
-            list.push(b);
-        }
-        out.push((t, list));
+        };
+        classes.insert(uid, class);
     }
-    if missing_at_time > 0 {
-        diag.note(format!(
-            "{missing_at_time} (object, gt/obbs time) pairs left out: the object has no pose or box at or before that time"
-        ));
-    }
+    let out = tables.messages(&classes, &rotation_pose(r_zup_yup()), start_ns, diag)?;
     for uid in unknown_instances {
         diag.warn(
             Location::file(&inst_path),
@@ -505,140 +371,6 @@ pub(crate) fn read_adt_boxes(
         )?;
     }
     Ok(out)
-}
-
-/// `3d_bounding_box.csv`: each object's box in its own coordinates
-/// (`[xmin, xmax, ymin, ymax, zmin, zmax]`, m) by time; bad rows skipped and counted.
-fn read_box_extents(
-    box_path: &Path,
-    diag: &mut Diagnostics,
-) -> Result<Timed<[f64; 6]>, FormatError> {
-    let mut boxes: Timed<[f64; 6]> = HashMap::new();
-    let mut r = CsvReader::open(box_path)?;
-    let c_uid = r.column("object_uid")?;
-    let c_t = r.column("timestamp[ns]")?;
-    let c_ext: Vec<usize> = [
-        "p_local_obj_xmin[m]",
-        "p_local_obj_xmax[m]",
-        "p_local_obj_ymin[m]",
-        "p_local_obj_ymax[m]",
-        "p_local_obj_zmin[m]",
-        "p_local_obj_zmax[m]",
-    ]
-    .iter()
-    .map(|c| r.column(c))
-    .collect::<Result<_, _>>()?;
-    let mut box_rows = 0;
-    'rows: while r.next_row()? {
-        box_rows += 1;
-        let uid = r.u64(c_uid)?;
-        let t = r.i64(c_t)?;
-        let mut e = [0f64; 6];
-        for (k, &c) in c_ext.iter().enumerate() {
-            e[k] = r.f64(c)?;
-            if !e[k].is_finite() {
-                diag.skip_row(
-                    r.at(c),
-                    "non-finite value",
-                    format!("`{}` is not finite; box skipped", r.str(c)),
-                )?;
-                continue 'rows;
-            }
-        }
-        if e[1] < e[0] || e[3] < e[2] || e[5] < e[4] {
-            diag.skip_row(
-                r.here(),
-                "max < min",
-                format!("object {uid}: a maximum is below its minimum; box skipped"),
-            )?;
-            continue;
-        }
-        // Finite bounds can still be too far apart for an f64 size or centre.
-        if (0..3).any(|k| {
-            !(e[2 * k + 1] - e[2 * k]).is_finite() || !(e[2 * k + 1] + e[2 * k]).is_finite()
-        }) {
-            diag.skip_row(
-                r.here(),
-                "box too large",
-                format!("object {uid}: its size or centre overflows; box skipped"),
-            )?;
-            continue;
-        }
-        let rows = boxes.entry(uid).or_default();
-        if rows.iter().any(|(ts, _)| *ts == t) {
-            diag.skip_row(
-                r.at(c_t),
-                "duplicate timestamp",
-                format!("object {uid} has two boxes at {t}; the later is skipped"),
-            )?;
-            continue;
-        }
-        rows.push((t, e));
-    }
-    diag.input(box_path).rows += box_rows;
-    Ok(boxes)
-}
-
-/// `scene_objects.csv`: each object's `T_world_object` in ADT's Y-up world (quaternion w
-/// first) by time; bad rows skipped and counted.
-fn read_object_poses(pose_path: &Path, diag: &mut Diagnostics) -> Result<Timed<Se3>, FormatError> {
-    let mut poses: Timed<Se3> = HashMap::new();
-    let mut r = CsvReader::open(pose_path)?;
-    let c_uid = r.column("object_uid")?;
-    let c_t = r.column("timestamp[ns]")?;
-    let c_p: Vec<usize> = [
-        "t_wo_x[m]",
-        "t_wo_y[m]",
-        "t_wo_z[m]",
-        "q_wo_w",
-        "q_wo_x",
-        "q_wo_y",
-        "q_wo_z",
-    ]
-    .iter()
-    .map(|c| r.column(c))
-    .collect::<Result<_, _>>()?;
-    let mut pose_rows = 0;
-    'rows: while r.next_row()? {
-        pose_rows += 1;
-        let uid = r.u64(c_uid)?;
-        let t = r.i64(c_t)?;
-        let mut v = [0f64; 7];
-        for (k, &c) in c_p.iter().enumerate() {
-            v[k] = r.f64(c)?;
-            if !v[k].is_finite() {
-                diag.skip_row(
-                    r.at(c),
-                    "non-finite value",
-                    format!("`{}` is not finite; pose skipped", r.str(c)),
-                )?;
-                continue 'rows;
-            }
-        }
-        let pose = match se3_from_wxyz_t(v[3], v[4], v[5], v[6], [v[0], v[1], v[2]]) {
-            Ok(p) => p,
-            Err(e) => {
-                diag.skip_row(
-                    r.at(c_p[3]),
-                    "invalid quaternion",
-                    format!("object {uid}: {e}; pose skipped"),
-                )?;
-                continue;
-            }
-        };
-        let rows = poses.entry(uid).or_default();
-        if rows.iter().any(|(ts, _)| *ts == t) {
-            diag.skip_row(
-                r.at(c_t),
-                "duplicate timestamp",
-                format!("object {uid} has two poses at {t}; the later is skipped"),
-            )?;
-            continue;
-        }
-        rows.push((t, pose));
-    }
-    diag.input(pose_path).rows += pose_rows;
-    Ok(poses)
 }
 
 fn read_instances(
@@ -719,15 +451,5 @@ mod tests {
             w[2].contains("object 3 at 0") && w[2].contains("box left out"),
             "{w:?}"
         );
-    }
-
-    #[test]
-    fn value_lookup_prefers_exact_then_static_then_latest() {
-        let rows = vec![(-1, 'a'), (10, 'b'), (20, 'c')];
-        assert_eq!(value_at(&rows, 20), Some(&'c'));
-        assert_eq!(value_at(&rows, 15), Some(&'a'));
-        let dynamic = vec![(10, 'b'), (20, 'c')];
-        assert_eq!(value_at(&dynamic, 15), Some(&'b'));
-        assert_eq!(value_at(&dynamic, 5), None);
     }
 }

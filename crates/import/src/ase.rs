@@ -27,7 +27,7 @@ use serde_json::Value;
 use crate::ImportError;
 use crate::images;
 use crate::report::ImportReport;
-use crate::sink::{Plan, Sink, prio, stream_rank};
+use crate::sink::{Plan, SceneItem, Sink, prio, stream_rank};
 use crate::{ImportKind, ImportOptions, source_dir};
 use egovox_aria::Diagnostics;
 use egovox_aria::calib::{self, ase_rgb_calibration, read_calibration_json};
@@ -404,27 +404,12 @@ fn write_scene(
                 sink.write(topics::POINTS, t, &points::global_points(cloud_ref, header))?;
             }
             Item::Boxes(i) => {
-                let msg = v1::Boxes {
-                    header: sink.header(topics::GT_OBBS, t),
-                    boxes: std::mem::take(&mut box_sets[i]),
-                    window_start_ns: 0,
-                    window_end_ns: 0,
-                    frame_id: "world".into(),
-                    grid: None,
-                };
-                sink.write(topics::GT_OBBS, t, &msg)?;
+                SceneItem::Boxes(std::mem::take(&mut box_sets[i])).write(sink, t)?;
             }
-            Item::Visible(instance_ids) => {
-                let msg = v1::Visibility {
-                    header: sink.header(topics::GT_VISIBLE, t),
-                    instance_ids,
-                };
-                sink.write(topics::GT_VISIBLE, t, &msg)?;
-            }
+            Item::Visible(instance_ids) => SceneItem::Visible(instance_ids).write(sink, t)?,
             Item::Mesh => {
-                let mut msg = crate::read_gt_mesh(mesh, diag)?;
-                msg.header = sink.header(topics::GT_MESH, t);
-                sink.write(topics::GT_MESH, t, &msg)?;
+                let msg = crate::read_gt_mesh(mesh, diag)?;
+                SceneItem::Mesh(Box::new(msg)).write(sink, t)?;
             }
         }
     }

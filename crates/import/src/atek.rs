@@ -34,7 +34,7 @@ use nalgebra::{Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3
 
 use crate::ImportError;
 use crate::report::ImportReport;
-use crate::sink::{Plan, Sink, prio, stream_rank};
+use crate::sink::{Plan, SceneItem, Sink, prio, stream_rank};
 use crate::{ImportKind, ImportOptions, source_dir};
 use egovox_aria::Diagnostics;
 use egovox_aria::calib;
@@ -245,29 +245,16 @@ pub fn import_atek(
             }
             Item::Mesh => {
                 let path = options.gt_mesh.as_ref().expect("planned with a mesh");
-                let mut msg = crate::read_gt_mesh(path, &mut diag)?;
-                msg.header = sink.header(topics::GT_MESH, t);
-                sink.write(topics::GT_MESH, t, &msg)?;
+                let msg = crate::read_gt_mesh(path, &mut diag)?;
+                SceneItem::Mesh(Box::new(msg)).write(&mut sink, t)?;
             }
             Item::Visible(t) => {
                 let ids = merged.visible.remove(&t).unwrap_or_default();
-                let msg = v1::Visibility {
-                    header: sink.header(topics::GT_VISIBLE, t),
-                    instance_ids: ids.into_iter().collect(),
-                };
-                sink.write(topics::GT_VISIBLE, t, &msg)?;
+                SceneItem::Visible(ids.into_iter().collect()).write(&mut sink, t)?;
             }
             Item::Boxes => {
                 let boxes = scene_boxes(&merged.objects, &align, src, &mut diag)?;
-                let msg = v1::Boxes {
-                    header: sink.header(topics::GT_OBBS, t),
-                    boxes,
-                    window_start_ns: 0,
-                    window_end_ns: 0,
-                    frame_id: "world".into(),
-                    grid: None,
-                };
-                sink.write(topics::GT_OBBS, t, &msg)?;
+                SceneItem::Boxes(boxes).write(&mut sink, t)?;
             }
         }
     }

@@ -23,12 +23,25 @@ pub struct ExportSummary {
     pub rows: u64,
 }
 
-/// Writes every box of the `Boxes` messages on `topic` of `recording` to `out` in efm3d's CSV
-/// format, one row per box per message, `time_ns` = the message's header stamp.
+/// Which boxes [`export_obbs`] writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ExportRows {
+    /// Every box of every message.
+    #[default]
+    Every,
+    /// One row per instance, its box in the last message that has it: the scene at the end of
+    /// the recording (moving objects where they ended), as the sequence-level GT.
+    LatestPerInstance,
+}
+
+/// Writes the boxes of the `Boxes` messages on `topic` of `recording` to `out` in efm3d's CSV
+/// format, one row per box per message (or per instance, see [`ExportRows`]), `time_ns` = the
+/// message's header stamp.
 pub fn export_obbs(
     recording: &Path,
     topic: &str,
     out: &Path,
+    rows: ExportRows,
 ) -> Result<ExportSummary, ImportError> {
     let reader = RecordingReader::open(recording)?;
     let Some(ch) = reader.channels().iter().find(|c| c.topic == topic) else {
@@ -69,6 +82,21 @@ pub fn export_obbs(
             .map_or(m.log_time_ns as i64, |h| h.stamp_ns);
         messages += 1;
         all.extend(boxes.boxes.into_iter().map(|b| (t, b)));
+    }
+    if rows == ExportRows::LatestPerInstance {
+        // The last box of each instance, in the order instances first appeared.
+        let mut at: std::collections::HashMap<i64, usize> = std::collections::HashMap::new();
+        let mut latest: Vec<(i64, v1::OrientedBox)> = Vec::new();
+        for (t, b) in all {
+            match at.get(&b.instance_id) {
+                Some(&i) => latest[i] = (t, b),
+                None => {
+                    at.insert(b.instance_id, latest.len());
+                    latest.push((t, b));
+                }
+            }
+        }
+        all = latest;
     }
     let file = File::create(out).map_err(|e| FormatError::io(out, e))?;
     let rows = write_obb_rows(BufWriter::new(file), all.iter().map(|(t, b)| (*t, b)))

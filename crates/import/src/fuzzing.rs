@@ -21,6 +21,26 @@ pub fn adt_boxes(
     crate::adt::read_adt_boxes(src, start_ns, diag)
 }
 
+/// What the AEO importer writes from the GT files in `src`: the `gt/obbs` messages (time,
+/// boxes) and the `gt/visible` ones (time, instance ids).
+#[expect(clippy::type_complexity, reason = "two lists of timed messages")]
+pub fn aeo_ground_truth(
+    src: &Path,
+    start_ns: i64,
+    diag: &mut Diagnostics,
+) -> Result<(Vec<(i64, Vec<v1::OrientedBox>)>, Vec<(i64, Vec<i64>)>), FormatError> {
+    let mut boxes = Vec::new();
+    let mut visible = Vec::new();
+    for (t, item) in crate::aeo::read_aeo_ground_truth(src, start_ns, diag)? {
+        match item {
+            crate::sink::SceneItem::Boxes(b) => boxes.push((t, b)),
+            crate::sink::SceneItem::Visible(v) => visible.push((t, v)),
+            crate::sink::SceneItem::Mesh(_) => {}
+        }
+    }
+    Ok((boxes, visible))
+}
+
 /// ASE `object_instances_to_classes.json`.
 pub fn ase_instance_classes(
     path: &Path,

@@ -2,7 +2,7 @@
 //! CSV format. This crate joins the two below it: `egovox-aria` reads the formats,
 //! `egovox-recording` writes the MCAP; it never talks to the bus or runs a model.
 //!
-//! Four source layouts, each written as one MCAP recording of egovox.v1 messages in a z-up world
+//! Five source layouts, each written as one MCAP recording of egovox.v1 messages in a z-up world
 //! (gravity -z), poses `T_a_b`, quaternions (w, x, y, z):
 //!
 //! * [`ImportKind::Ase`]: an Aria Synthetic Environments scene folder (also what egovox's
@@ -13,6 +13,8 @@
 //! * [`ImportKind::Adt`]: an Aria Digital Twin sequence: trajectory and object poses rotated from
 //!   ADT's Y-up world to z-up ([`egovox_aria::trajectory::r_zup_yup`]), GT boxes, GT depth when present, and
 //!   the images of `video.vrs` with their factory calibrations.
+//! * [`ImportKind::Aeo`]: an Aria Everyday Objects sequence (`main.vrs`, MPS outputs, GT boxes
+//!   and 2D boxes as efm3d's `load_obbs_gt` reads them; classes by efm3d's `aeo_to_efm`).
 //! * [`ImportKind::Atek`]: the ATEK WebDataset shards of one sequence (EFM preprocessing, read
 //!   by `egovox_aria`): overlapping samples merged into one stream, GT boxes in the EFM taxonomy.
 //!
@@ -21,12 +23,14 @@
 //! a warning when a row can be skipped; every skipped row is counted in the [`ImportReport`].
 
 mod adt;
+mod aeo;
 mod ase;
 mod atek;
 mod export;
 #[cfg(feature = "fuzzing")]
 #[doc(hidden)]
 pub mod fuzzing;
+mod gt_objects;
 pub mod images;
 mod mps;
 pub mod report;
@@ -42,9 +46,10 @@ use egovox_recording::{RecordingError, WriterOptions};
 use nalgebra::Vector3;
 
 pub use adt::import_adt;
+pub use aeo::import_aeo;
 pub use ase::import_ase;
 pub use atek::import_atek;
-pub use export::{ExportSummary, export_obbs};
+pub use export::{ExportRows, ExportSummary, export_obbs};
 pub use mps::import_mps;
 pub use report::ImportReport;
 
@@ -69,17 +74,20 @@ pub enum ImportKind {
     Mps,
     /// Aria Digital Twin sequence folder.
     Adt,
+    /// Aria Everyday Objects sequence folder.
+    Aeo,
     /// ATEK WebDataset shards of one sequence (EFM preprocessing).
     Atek,
 }
 
 impl ImportKind {
-    /// `ase`, `mps` or `adt`.
+    /// `ase`, `mps`, `adt`, `aeo` or `atek`.
     pub fn name(self) -> &'static str {
         match self {
             ImportKind::Ase => "ase",
             ImportKind::Mps => "mps",
             ImportKind::Adt => "adt",
+            ImportKind::Aeo => "aeo",
             ImportKind::Atek => "atek",
         }
     }
@@ -92,9 +100,10 @@ impl std::str::FromStr for ImportKind {
             "ase" => Ok(ImportKind::Ase),
             "mps" => Ok(ImportKind::Mps),
             "adt" => Ok(ImportKind::Adt),
+            "aeo" => Ok(ImportKind::Aeo),
             "atek" => Ok(ImportKind::Atek),
             other => Err(format!(
-                "unknown import kind `{other}` (ase, mps, adt, atek)"
+                "unknown import kind `{other}` (ase, mps, adt, aeo, atek)"
             )),
         }
     }
@@ -105,7 +114,8 @@ impl std::str::FromStr for ImportKind {
 pub struct ImportOptions {
     /// Recording id in every header (default: the source folder's name).
     pub recording_id: Option<String>,
-    /// VRS recording for images: MPS imports it only when given; ADT defaults to `video.vrs`.
+    /// VRS recording for images: MPS imports it only when given; ADT defaults to `video.vrs`,
+    /// AEO to `main.vrs`.
     pub vrs: Option<PathBuf>,
     /// ADT depth VRS (default: `depth_images.vrs` in the sequence folder, when present).
     pub depth_vrs: Option<PathBuf>,
@@ -252,6 +262,7 @@ pub fn import(
         ImportKind::Ase => import_ase(src, out, options),
         ImportKind::Mps => import_mps(src, out, options),
         ImportKind::Adt => import_adt(src, out, options),
+        ImportKind::Aeo => import_aeo(src, out, options),
         ImportKind::Atek => import_atek(src, out, options),
     }
 }

@@ -20,7 +20,7 @@ use egovox_proto::{topics, v1};
 use crate::ImportError;
 use crate::ase::{account_points, read_points};
 use crate::report::ImportReport;
-use crate::sink::{Plan, Sink, prio, stream_rank};
+use crate::sink::{Plan, SceneItem, Sink, prio, stream_rank};
 use crate::{ImportKind, ImportOptions, camera_frame, encode_frame, frame_pose, source_dir};
 use egovox_aria::Diagnostics;
 use egovox_aria::calib::{
@@ -37,9 +37,14 @@ use egovox_aria::{FormatError, Location};
 const ONLINE_CALIBRATION_MAX_AGE_NS: i64 = 1_000_000_000;
 
 enum Item {
-    PoseFrame { line: usize, camera: usize },
+    PoseFrame {
+        line: usize,
+        camera: usize,
+    },
     Points(std::ops::Range<usize>),
     GlobalPoints,
+    /// Ground truth of a layout built on MPS (AEO's boxes and visibility).
+    Scene(SceneItem),
 }
 
 /// Calibrations of a recording: online ones by time, the factory ones as a fallback.
@@ -103,7 +108,7 @@ pub fn import_mps(
 ) -> Result<ImportReport, ImportError> {
     options.validate()?;
     source_dir(src)?;
-    let dir = if src
+    let slam = if src
         .join("slam")
         .join("closed_loop_trajectory.csv")
         .is_file()
@@ -112,20 +117,53 @@ pub fn import_mps(
     } else {
         src.to_path_buf()
     };
+    let source = MpsSource {
+        src,
+        trajectory: slam.join("closed_loop_trajectory.csv"),
+        slam,
+        vrs: options.vrs.clone(),
+        kind: ImportKind::Mps,
+    };
+    import_mps_source(&source, out, options, |_, _| Ok(Vec::new()))
+}
+
+/// Where an import built on MPS outputs reads from.
+pub(crate) struct MpsSource<'a> {
+    /// The folder the user named (recording id and metadata).
+    pub(crate) src: &'a Path,
+    /// The folder of the semi-dense points, observations and online calibration.
+    pub(crate) slam: PathBuf,
+    /// The closed-loop trajectory.
+    pub(crate) trajectory: PathBuf,
+    /// The recording's VRS file, for images (read unless the options say no images).
+    pub(crate) vrs: Option<PathBuf>,
+    /// The layout, for the recording id, metadata and report.
+    pub(crate) kind: ImportKind,
+}
+
+/// Imports MPS outputs (and images from the VRS) with the ground truth `scene` builds from the
+/// trajectory (its items are written in time order with the rest).
+pub(crate) fn import_mps_source(
+    source: &MpsSource<'_>,
+    out: &Path,
+    options: &ImportOptions,
+    scene: impl FnOnce(&Trajectory, &mut Diagnostics) -> Result<Vec<(i64, SceneItem)>, FormatError>,
+) -> Result<ImportReport, ImportError> {
+    let (src, dir) = (source.src, &source.slam);
     let mut diag = Diagnostics::new(options.strict);
-    let traj_path = dir.join("closed_loop_trajectory.csv");
+    let traj_path = &source.trajectory;
     if !traj_path.is_file() {
         return Err(FormatError::MissingFile {
-            path: traj_path,
+            path: traj_path.clone(),
             what: "the MPS closed-loop trajectory".into(),
         }
         .into());
     }
-    let traj = read_mps_trajectory(&traj_path, &mut diag)?;
+    let traj = read_mps_trajectory(traj_path, &mut diag)?;
     check_gravity(&traj, &mut diag)?;
 
     let labels: Vec<&str> = calib::camera_labels().to_vec();
-    let mut vrs = match (&options.vrs, options.no_images) {
+    let mut vrs = match (&source.vrs, options.no_images) {
         (Some(p), false) => Some(VrsExport::spawn(p, None, &labels, &options.python, false)?),
         (Some(_), true) => {
             diag.note("--no-images: the VRS file is not read");
@@ -163,9 +201,12 @@ pub fn import_mps(
             .unwrap_or_default(),
     };
 
-    let (cloud, obs, serials) = read_points(&dir, &mut diag)?;
+    let (cloud, obs, serials) = read_points(dir, &mut diag)?;
     let start_ns = traj.samples[0].t_ns;
     let mut plan: Plan<Item> = Plan::new();
+    for (t, item) in scene(&traj, &mut diag)? {
+        plan.push(t, prio::SCENE, Item::Scene(item));
+    }
     if let Some(cloud) = &cloud {
         if obs.is_empty() {
             plan.push(start_ns, prio::POINTS, Item::GlobalPoints);
@@ -210,8 +251,8 @@ pub fn import_mps(
         }
     }
 
-    let id = options.recording_id_for(src, ImportKind::Mps);
-    let sink = Sink::create(out, options.writer.clone(), &id, "mps", src)?;
+    let id = options.recording_id_for(src, source.kind);
+    let sink = Sink::create(out, options.writer.clone(), &id, source.kind.name(), src)?;
     let mut w = Writer {
         dir: dir.clone(),
         sink,
@@ -256,7 +297,13 @@ pub fn import_mps(
         ));
     }
     let summary = w.sink.finish()?;
-    Ok(ImportReport::new(w.diag, "mps", src, out, summary))
+    Ok(ImportReport::new(
+        w.diag,
+        source.kind.name(),
+        src,
+        out,
+        summary,
+    ))
 }
 
 /// Warns once when the trajectory's gravity is not along -z.
@@ -367,6 +414,7 @@ impl Writer<'_> {
                     &points::global_points(&self.cloud, header),
                 )?;
             }
+            Item::Scene(item) => item.write(&mut self.sink, t)?,
         }
         Ok(())
     }

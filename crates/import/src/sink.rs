@@ -5,7 +5,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use egovox_proto::{Named, v1};
+use egovox_proto::{Named, topics, v1};
 
 use crate::ImportError;
 use egovox_recording::{RecordingWriter, WriteSummary, WriterOptions};
@@ -117,5 +117,46 @@ impl Sink {
 
     pub(crate) fn finish(self) -> Result<WriteSummary, ImportError> {
         Ok(self.writer.finish()?)
+    }
+}
+
+/// Ground truth an importer writes beside the sensor stream: boxes, per-frame visibility and the
+/// GT mesh.
+pub(crate) enum SceneItem {
+    /// One `gt/obbs` message (world frame).
+    Boxes(Vec<v1::OrientedBox>),
+    /// One `gt/visible` message: the instances visible at that time.
+    Visible(Vec<i64>),
+    /// The `gt/mesh` message (header still to set).
+    Mesh(Box<v1::Mesh>),
+}
+
+impl SceneItem {
+    /// Writes the item at log time `t_ns`.
+    pub(crate) fn write(self, sink: &mut Sink, t_ns: i64) -> Result<(), ImportError> {
+        match self {
+            SceneItem::Boxes(boxes) => {
+                let msg = v1::Boxes {
+                    header: sink.header(topics::GT_OBBS, t_ns),
+                    boxes,
+                    window_start_ns: 0,
+                    window_end_ns: 0,
+                    frame_id: "world".into(),
+                    grid: None,
+                };
+                sink.write(topics::GT_OBBS, t_ns, &msg)
+            }
+            SceneItem::Visible(instance_ids) => {
+                let msg = v1::Visibility {
+                    header: sink.header(topics::GT_VISIBLE, t_ns),
+                    instance_ids,
+                };
+                sink.write(topics::GT_VISIBLE, t_ns, &msg)
+            }
+            SceneItem::Mesh(mut msg) => {
+                msg.header = sink.header(topics::GT_MESH, t_ns);
+                sink.write(topics::GT_MESH, t_ns, msg.as_ref())
+            }
+        }
     }
 }

@@ -3,7 +3,7 @@
 mod import_support;
 
 use egovox_aria::{OBB_CSV_HEADER, read_obb_csv};
-use egovox_import::{ImportOptions, export_obbs, import_adt};
+use egovox_import::{ExportRows, ImportOptions, export_obbs, import_adt};
 use egovox_proto::v1;
 use egovox_recording::testgen::{self, TestRecordingSpec};
 use egovox_recording::{RecordingWriter, WriterOptions};
@@ -22,7 +22,7 @@ fn boxes_of(path: &std::path::Path, topic: &str) -> Vec<(i64, v1::OrientedBox)> 
 
 fn roundtrip(path: &std::path::Path, topic: &str) -> usize {
     let csv = path.with_extension("csv");
-    let summary = export_obbs(path, topic, &csv).unwrap();
+    let summary = export_obbs(path, topic, &csv, ExportRows::Every).unwrap();
     let text = std::fs::read_to_string(&csv).unwrap();
     assert_eq!(text.lines().next(), Some(OBB_CSV_HEADER));
     let back: Vec<(i64, v1::OrientedBox)> = read_obb_csv(&csv)
@@ -61,6 +61,20 @@ fn adt_gt_boxes_roundtrip() {
     };
     import_adt(&adt_dir(), &path, &options).unwrap();
     assert_eq!(roundtrip(&path, "gt/obbs"), 6 * 349);
+
+    // The scene at the end: one row per instance, each the box of the last message.
+    let csv = dir.path().join("scene.csv");
+    let s = export_obbs(&path, "gt/obbs", &csv, ExportRows::LatestPerInstance).unwrap();
+    assert_eq!((s.messages, s.rows), (6, 349));
+    let all = boxes_of(&path, "gt/obbs");
+    let last_t = all.iter().map(|(t, _)| *t).max().unwrap();
+    let want: Vec<(i64, v1::OrientedBox)> = all.into_iter().filter(|(t, _)| *t == last_t).collect();
+    let back: Vec<(i64, v1::OrientedBox)> = read_obb_csv(&csv)
+        .unwrap()
+        .into_iter()
+        .map(|r| (r.time_ns, r.obb))
+        .collect();
+    assert_eq!(back, want);
 }
 
 #[test]
@@ -112,7 +126,13 @@ fn awkward_names_and_values_roundtrip() {
     w.finish().unwrap();
     assert_eq!(roundtrip(&path, "pred/obbs"), 4);
     // Only Boxes topics export.
-    let err = export_obbs(&path, "sensor/rgb/frame", &dir.path().join("x.csv")).unwrap_err();
+    let err = export_obbs(
+        &path,
+        "sensor/rgb/frame",
+        &dir.path().join("x.csv"),
+        ExportRows::Every,
+    )
+    .unwrap_err();
     assert!(
         err.to_string().contains("no topic `sensor/rgb/frame`"),
         "{err}"

@@ -2,7 +2,8 @@
 //! whole graph in lockstep (the demo's graph), and the paper's tables.
 //!
 //! ```text
-//! egovox benchmark [--ase DIR [--ase-meshes DIR]] [--adt DIR [--adt-meshes DIR]] [--num-seqs N] [--num-snips M] [--shard K/N]
+//! egovox benchmark [--ase DIR [--ase-meshes DIR]] [--adt DIR [--adt-meshes DIR]] [--aeo DIR] [--sim DIR]
+//!                  [--num-seqs N] [--num-snips M] [--shard K/N]
 //!                  [--model-config C --weights W] [--surface-distance exact|efm3d] --out OUT
 //! egovox benchmark merge OUT... --out DIR
 //! ```
@@ -13,8 +14,10 @@
 //! `ase_mesh` beside DIR). ADT: `DIR/<seq>/` sequence folders (video.vrs, aria_trajectory.csv,
 //! ...; VRS through projectaria-tools), the list from `adt_sequences.txt` when present, meshes
 //! `<seq>/gt_mesh.ply` in `--adt-meshes` (default `adt_mesh` beside DIR; rotated to z-up with the
-//! poses); its table is the surface one, as in the paper. `--sim DIR`: egovox's simulated scene
-//! folders (`scene_*`, each with its own mesh and visibility). Per sequence, OUT/<dataset>/<seq>/ holds the import (input.mcap, kept), the
+//! poses); its table is the surface one, as in the paper. AEO: `DIR/<seq>/main.vrs` with its MPS
+//! outputs and GT (efm3d's `data/aeo`, [`ImportKind::Aeo`]), the list from `aeo_sequences.txt`
+//! when present, no mesh; its table is the sequence-level detection one. `--sim DIR`: egovox's
+//! simulated scene folders (`scene_*`, each with its own mesh and visibility). Per sequence, OUT/<dataset>/<seq>/ holds the import (input.mcap, kept), the
 //! run's files (scene_obbs.csv, mesh.ply, report.json), gt_scene_obbs.csv and result.json; a
 //! sequence with a result.json is skipped, so an interrupted run resumes, and one that fails gets
 //! skipped.json with the reason and the run goes on. `--shard K/N` (K from 0) runs every N-th
@@ -56,7 +59,8 @@ pub struct BenchmarkArgs {
     /// with its own GT mesh and visibility.
     #[arg(long)]
     pub sim: Option<PathBuf>,
-    /// AEO eval sequences (not run yet by this command; see docs/DATA.md).
+    /// AEO eval sequences: a folder of AEO sequence folders (efm3d's data/aeo; main.vrs read
+    /// through projectaria-tools).
     #[arg(long)]
     pub aeo: Option<PathBuf>,
     /// The first N sequences of each dataset's list.
@@ -187,18 +191,20 @@ struct Dataset {
     /// How its sequences are imported.
     kind: ImportKind,
     dir: PathBuf,
-    meshes: PathBuf,
+    /// Where the GT meshes are (AEO has none).
+    meshes: Option<PathBuf>,
     sequences: Sequences,
 }
 
 impl Dataset {
     /// The GT mesh of a sequence, as efm3d names it.
-    fn mesh(&self, sequence: &str) -> PathBuf {
-        match self.kind {
+    fn mesh(&self, sequence: &str) -> Option<PathBuf> {
+        let meshes = self.meshes.as_ref()?;
+        Some(match self.kind {
             // ADT's own folder; simulated scenes carry theirs (imported with the scene).
-            ImportKind::Adt | ImportKind::Ase => self.meshes.join(sequence).join("gt_mesh.ply"),
-            _ => self.meshes.join(format!("scene_ply_{sequence}.ply")),
-        }
+            ImportKind::Adt | ImportKind::Ase => meshes.join(sequence).join("gt_mesh.ply"),
+            _ => meshes.join(format!("scene_ply_{sequence}.ply")),
+        })
     }
 }
 
@@ -207,11 +213,12 @@ fn beside(dir: &Path, name: &str) -> PathBuf {
     dir.parent().unwrap_or(Path::new(".")).join(name)
 }
 
-/// The sequences of an ADT eval folder: `adt_sequences.txt` (one name per line) in the folder
-/// or beside it when present, else every sub-folder with a `video.vrs`.
-fn adt_sequences(dir: &Path) -> anyhow::Result<Sequences> {
-    let is_seq = |d: &Path| d.join("video.vrs").is_file();
-    let Some(p) = list_file(dir, "adt_sequences.txt") else {
+/// The sequences of an ADT or AEO eval folder: the list file (`adt_sequences.txt`,
+/// `aeo_sequences.txt`: one name per line) in the folder or beside it when present, else every
+/// sub-folder with the recording (`video.vrs`, `main.vrs`).
+fn listed_sequences(dir: &Path, list: &str, recording: &str) -> anyhow::Result<Sequences> {
+    let is_seq = |d: &Path| d.join(recording).is_file();
+    let Some(p) = list_file(dir, list) else {
         return folders_where(dir, is_seq);
     };
     let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
@@ -242,22 +249,17 @@ pub async fn run(args: BenchmarkArgs) -> anyhow::Result<()> {
         .out
         .clone()
         .context("egovox benchmark needs --out DIR")?;
-    if args.aeo.is_some() {
-        bail!(
-            "egovox benchmark runs ASE (--ase) and ADT (--adt) so far; AEO is not wired in yet \
-             (import its VRS + MPS with `egovox import mps --vrs` and run `egovox demo --pace lockstep`)"
-        );
-    }
     let mut datasets: Vec<Dataset> = Vec::new();
     if let Some(ase) = &args.ase {
         datasets.push(Dataset {
             name: "ase",
             kind: ImportKind::Atek,
             dir: ase.clone(),
-            meshes: args
-                .ase_meshes
-                .clone()
-                .unwrap_or_else(|| beside(ase, "ase_mesh")),
+            meshes: Some(
+                args.ase_meshes
+                    .clone()
+                    .unwrap_or_else(|| beside(ase, "ase_mesh")),
+            ),
             sequences: ase_sequences(ase)?,
         });
     }
@@ -266,11 +268,21 @@ pub async fn run(args: BenchmarkArgs) -> anyhow::Result<()> {
             name: "adt",
             kind: ImportKind::Adt,
             dir: adt.clone(),
-            meshes: args
-                .adt_meshes
-                .clone()
-                .unwrap_or_else(|| beside(adt, "adt_mesh")),
-            sequences: adt_sequences(adt)?,
+            meshes: Some(
+                args.adt_meshes
+                    .clone()
+                    .unwrap_or_else(|| beside(adt, "adt_mesh")),
+            ),
+            sequences: listed_sequences(adt, "adt_sequences.txt", "video.vrs")?,
+        });
+    }
+    if let Some(aeo) = &args.aeo {
+        datasets.push(Dataset {
+            name: "aeo",
+            kind: ImportKind::Aeo,
+            dir: aeo.clone(),
+            meshes: None,
+            sequences: listed_sequences(aeo, "aeo_sequences.txt", "main.vrs")?,
         });
     }
     if let Some(sim) = &args.sim {
@@ -278,12 +290,12 @@ pub async fn run(args: BenchmarkArgs) -> anyhow::Result<()> {
             name: "sim",
             kind: ImportKind::Ase,
             dir: sim.clone(),
-            meshes: sim.clone(),
+            meshes: Some(sim.clone()),
             sequences: sim_sequences(sim)?,
         });
     }
     if datasets.is_empty() {
-        bail!("name a dataset: --ase DIR, --adt DIR and/or --sim DIR");
+        bail!("name a dataset: --ase DIR, --adt DIR, --aeo DIR and/or --sim DIR");
     }
     let started = Instant::now();
     let mut ran = 0usize;
@@ -386,7 +398,7 @@ pub async fn run(args: BenchmarkArgs) -> anyhow::Result<()> {
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
-    let data: Vec<String> = [&args.ase, &args.adt, &args.sim]
+    let data: Vec<String> = [&args.ase, &args.adt, &args.aeo, &args.sim]
         .into_iter()
         .flatten()
         .map(|d| d.display().to_string())
@@ -449,8 +461,9 @@ async fn run_sequence(
     if !rec.is_file() {
         let options = ImportOptions {
             // A scene folder imports its own gt_mesh.ply.
-            gt_mesh: (kind != ImportKind::Ase && mesh.is_file()).then(|| mesh.clone()),
-            // ADT images come through projectaria-tools ($EGOVOX_PYTHON, $EGOVOX_TOOLS_DIR).
+            gt_mesh: mesh.filter(|m| kind != ImportKind::Ase && m.is_file()),
+            // ADT and AEO images come through projectaria-tools ($EGOVOX_PYTHON,
+            // $EGOVOX_TOOLS_DIR).
             python: egovox_aria::PythonConfig::from_env(),
             ..Default::default()
         };
@@ -462,11 +475,16 @@ async fn run_sequence(
             .with_context(|| format!("importing {}", shards.display()))?;
         std::fs::rename(&partial, &rec)?;
     }
-    // The GT scene for the joint sequence-level mAP: ASE's static boxes (ADT is a surface
-    // benchmark in EFM3D, and its boxes move).
-    if matches!(kind, ImportKind::Atek | ImportKind::Ase) {
-        import::export_obbs(&rec, "gt/obbs", &out.join(GT_OBBS_FILE))
-            .context("writing the GT scene boxes")?;
+    // The GT scene for the joint sequence-level mAP, each object where it is last seen: ASE's
+    // and AEO's boxes (ADT is a surface benchmark in EFM3D, and its boxes move).
+    if matches!(kind, ImportKind::Atek | ImportKind::Ase | ImportKind::Aeo) {
+        import::export_obbs(
+            &rec,
+            "gt/obbs",
+            &out.join(GT_OBBS_FILE),
+            import::ExportRows::LatestPerInstance,
+        )
+        .context("writing the GT scene boxes")?;
     }
     let pipeline = PipelineArgs {
         recording: Some(rec.clone()),

@@ -18,6 +18,8 @@ pub enum ImportKindArg {
     Mps,
     /// Aria Digital Twin sequence folder (images from its video.vrs).
     Adt,
+    /// Aria Everyday Objects sequence folder (main.vrs, MPS outputs, GT as efm3d reads it).
+    Aeo,
     /// A folder of ATEK WebDataset shards of one sequence (shards-0000.tar, ...).
     Atek,
 }
@@ -28,6 +30,7 @@ impl From<ImportKindArg> for ImportKind {
             ImportKindArg::Ase => ImportKind::Ase,
             ImportKindArg::Mps => ImportKind::Mps,
             ImportKindArg::Adt => ImportKind::Adt,
+            ImportKindArg::Aeo => ImportKind::Aeo,
             ImportKindArg::Atek => ImportKind::Atek,
         }
     }
@@ -39,12 +42,13 @@ pub struct ImportArgs {
     /// Source layout.
     #[arg(value_enum)]
     pub kind: ImportKindArg,
-    /// Source folder (ASE scene, MPS `slam/` or its parent, ADT sequence, ATEK shards).
+    /// Source folder (ASE scene, MPS `slam/` or its parent, ADT or AEO sequence, ATEK shards).
     pub src: PathBuf,
     /// Output recording (.mcap).
     #[arg(short, long)]
     pub out: PathBuf,
-    /// VRS recording with the images (MPS: optional; ADT: default SRC/video.vrs).
+    /// VRS recording with the images (MPS: optional; ADT: default SRC/video.vrs; AEO:
+    /// SRC/main.vrs).
     #[arg(long)]
     pub vrs: Option<PathBuf>,
     /// ADT depth VRS (default SRC/depth_images.vrs when present).
@@ -202,6 +206,10 @@ pub struct ExportArgs {
     /// Output file (CSV for obbs, MCAP for foxglove).
     #[arg(short, long)]
     pub out: PathBuf,
+    /// obbs: one row per instance, its last box (the scene at the end), instead of every box of
+    /// every message.
+    #[arg(long)]
+    pub scene: bool,
 }
 
 /// Runs `egovox export`.
@@ -213,9 +221,15 @@ pub fn run_export(args: ExportArgs) -> anyhow::Result<()> {
             print_foxglove_export(&s);
         }
         ExportWhat::Obbs => {
-            let s = import::export_obbs(&args.recording, &args.topic, &args.out).with_context(
-                || format!("exporting `{}` of {}", args.topic, args.recording.display()),
-            )?;
+            let rows = if args.scene {
+                import::ExportRows::LatestPerInstance
+            } else {
+                import::ExportRows::Every
+            };
+            let s = import::export_obbs(&args.recording, &args.topic, &args.out, rows)
+                .with_context(|| {
+                    format!("exporting `{}` of {}", args.topic, args.recording.display())
+                })?;
             println!(
                 "wrote {} boxes of {} messages on `{}` to {}",
                 s.rows,

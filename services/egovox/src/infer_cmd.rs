@@ -102,6 +102,8 @@ pub fn classify(input: &Path, mps: Option<&Path>) -> anyhow::Result<InferInput> 
         ImportKind::Ase
     } else if has("video.vrs") && (has("aria_trajectory.csv") || has("3d_bounding_box.csv")) {
         ImportKind::Adt
+    } else if has("main.vrs") {
+        ImportKind::Aeo
     } else if has("closed_loop_trajectory.csv") || has("slam") {
         bail!(
             "{}: MPS output holds no images; give the recording's .vrs file (its MPS folder is \
@@ -111,7 +113,7 @@ pub fn classify(input: &Path, mps: Option<&Path>) -> anyhow::Result<InferInput> 
     } else {
         bail!(
             "{}: not a known layout (ATEK shards *.tar; ASE trajectory.csv + rgb/; ADT video.vrs + \
-             aria_trajectory.csv; or pass a .mcap or .vrs file)",
+             aria_trajectory.csv; AEO main.vrs + MPS; or pass a .mcap or .vrs file)",
             input.display()
         );
     };
@@ -133,6 +135,7 @@ fn find_mps(vrs: &Path, given: Option<&Path>) -> anyhow::Result<PathBuf> {
         .map_or_else(String::new, |s| s.to_string_lossy().to_string());
     for c in [
         dir.join(format!("mps_{stem}_vrs")).join("slam"),
+        dir.join("mps").join("slam"),
         dir.join("slam"),
     ] {
         if c.join("closed_loop_trajectory.csv").is_file() {
@@ -140,11 +143,10 @@ fn find_mps(vrs: &Path, given: Option<&Path>) -> anyhow::Result<PathBuf> {
         }
     }
     bail!(
-        "{}: no MPS output found (looked for {}/mps_{stem}_vrs/slam/closed_loop_trajectory.csv and \
-         {}/slam/); name it with --mps",
+        "{}: no MPS output found (looked for closed_loop_trajectory.csv in {d}/mps_{stem}_vrs/slam, \
+         {d}/mps/slam and {d}/slam); name it with --mps",
         vrs.display(),
-        dir.display(),
-        dir.display()
+        d = dir.display(),
     )
 }
 
@@ -281,6 +283,23 @@ mod tests {
             InferInput::Vrs {
                 vrs: vrs.clone(),
                 mps: slam.clone()
+            }
+        );
+
+        let aeo = d.join("aeo_seq00");
+        std::fs::create_dir_all(aeo.join("mps/slam")).unwrap();
+        std::fs::write(aeo.join("main.vrs"), b"").unwrap();
+        assert_eq!(
+            classify(&aeo, None).unwrap(),
+            InferInput::Folder(ImportKind::Aeo, aeo.clone())
+        );
+        // Its VRS alone finds the MPS folder beside it (mps/slam, as the downloader writes it).
+        std::fs::write(aeo.join("mps/slam/closed_loop_trajectory.csv"), b"").unwrap();
+        assert_eq!(
+            classify(&aeo.join("main.vrs"), None).unwrap(),
+            InferInput::Vrs {
+                vrs: aeo.join("main.vrs"),
+                mps: aeo.join("mps/slam")
             }
         );
 

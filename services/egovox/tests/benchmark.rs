@@ -192,3 +192,98 @@ fn benchmark_reads_the_adt_layout() {
         "{inspect}"
     );
 }
+
+/// Copies a folder tree.
+fn copy_tree(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let p = e.unwrap().path();
+        let dst = to.join(p.file_name().unwrap());
+        if p.is_dir() {
+            copy_tree(&p, &dst);
+        } else {
+            std::fs::copy(&p, &dst).unwrap();
+        }
+    }
+}
+
+/// AEO's layout (`data/aeo/<seq>/main.vrs` + MPS + GT, `aeo_sequences.txt`) with the AEO-like
+/// sequence written from the real ADT clip (testdata/aria/aeo_like) and one listed sequence that
+/// is not there: the first runs, its GT scene is exported for the sequence-level mAP, which
+/// agrees with `egovox eval obbs`; the second is reported as skipped. The clip holds 3 frames per
+/// camera, fewer than one snippet needs, so the model makes no detections here and the mAP is 0:
+/// this checks the layout, the GT and the tables, not detection quality. The VRS is read
+/// through projectaria-tools (`EGOVOX_SKIP_PYTHON=1` skips this test).
+#[test]
+fn benchmark_reads_the_aeo_layout() {
+    if std::env::var("EGOVOX_SKIP_PYTHON").as_deref() == Ok("1") {
+        eprintln!("EGOVOX_SKIP_PYTHON=1: skipped");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../testdata/aria");
+    let aeo = dir.path().join("data/aeo");
+    let seq = aeo.join("aeo_seq_clip");
+    copy_tree(&data.join("aeo_like"), &seq);
+    std::fs::remove_file(seq.join("make_aeo_like.py")).unwrap();
+    std::fs::copy(
+        data.join("adt_test_sequence/video.vrs"),
+        seq.join("main.vrs"),
+    )
+    .unwrap();
+    std::fs::write(
+        dir.path().join("data/aeo_sequences.txt"),
+        "aeo_seq_clip\naeo_seq_missing\n",
+    )
+    .unwrap();
+    let out = dir.path().join("out");
+    let (md, log) = ok_both(
+        egovox()
+            .arg("benchmark")
+            .arg("--aeo")
+            .arg(&aeo)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap(),
+        "benchmark --aeo",
+    );
+    assert!(log.contains("aeo/aeo_seq_clip:"), "{log}");
+    assert!(
+        log.contains("aeo/aeo_seq_missing: skipped: in the sequence list but not in"),
+        "{log}"
+    );
+    assert!(
+        md.contains("## AEO (3D detection)") && md.contains("| EVL (paper) | 0.22 | 25 |"),
+        "{md}"
+    );
+    assert!(md.contains("| aeo | aeo_seq_missing |"), "{md}");
+    let s = out.join("aeo/aeo_seq_clip");
+    // The GT scene: the 54 objects AEO's mapping keeps, once each.
+    let gt = std::fs::read_to_string(s.join("gt_scene_obbs.csv")).unwrap();
+    assert_eq!(gt.lines().count(), 1 + 54, "{gt}");
+    let r = json(&s.join("result.json"));
+    let (eval, _) = ok_both(
+        egovox()
+            .args(["eval", "obbs", "--json", "--pred"])
+            .arg(s.join("scene_obbs.csv"))
+            .arg("--gt")
+            .arg(s.join("gt_scene_obbs.csv"))
+            .output()
+            .unwrap(),
+        "eval obbs",
+    );
+    let e: serde_json::Value = serde_json::from_str(eval.trim()).unwrap();
+    assert_eq!(r["snippets"], 0, "{r}");
+    let num_gt: u64 = e["per_class"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|c| c["num_gt"].as_u64().unwrap())
+        .sum();
+    assert_eq!(num_gt, 54, "{e}");
+    assert_eq!(r["sequence_map"].as_f64(), e["map"].as_f64(), "{r} vs {e}");
+    let joint = e["map"].as_f64().map(|m| format!("{m:.3}"));
+    let row = format!("| egovox | {} | 1 |", joint.as_deref().unwrap_or("-"));
+    assert!(md.contains(&row), "{row} not in\n{md}");
+}

@@ -87,3 +87,26 @@ pub fn options() -> ImportOptions {
         ..ImportOptions::default()
     }
 }
+
+/// An AEO-layout sequence folder under `root`: `testdata/aria/aeo_like` (written from the ADT clip
+/// by its `make_aeo_like.py`) with the clip's `video.vrs` as `main.vrs`.
+pub fn aeo_like_sequence(root: &Path) -> PathBuf {
+    let seq = root.join("aeo_seq_clip");
+    copy_tree(&data_dir().join("aeo_like"), &seq);
+    std::fs::remove_file(seq.join("make_aeo_like.py")).expect("remove the script");
+    std::fs::copy(adt_dir().join("video.vrs"), seq.join("main.vrs")).expect("copy main.vrs");
+    seq
+}
+
+fn copy_tree(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).expect("create folder");
+    for e in std::fs::read_dir(from).expect("read folder") {
+        let p = e.expect("entry").path();
+        let dst = to.join(p.file_name().expect("name"));
+        if p.is_dir() {
+            copy_tree(&p, &dst);
+        } else {
+            std::fs::copy(&p, &dst).expect("copy file");
+        }
+    }
+}
