@@ -1,10 +1,10 @@
 //! `egovox bench --split val --count N --out DIR`: the whole pipeline in lockstep over N simulated
 //! val scenes, and docs/BENCHMARK.md in the layout of the paper's tables.
 //!
-//! For each scene (simulated into `DIR/scenes` unless `--data` names a folder of `scene_*`):
-//! import it into an MCAP recording, then run the graph once per variant: evl-cpu (detection and
-//! occupancy fusion), evl-cpu with the point mask or the free-space mask zeroed at inference,
-//! and GT-depth TSDF fusion without the model; the semi-dense points are scored against the GT
+//! The scenes (simulated into `DIR/scenes` unless `--data` names a folder of scene folders) run
+//! through `egovox benchmark --sim` once per variant, into `DIR/runs/<variant>/` with the imports
+//! shared in `DIR/recordings/`: evl-cpu (detection and occupancy fusion), evl-cpu with the point
+//! mask or the free-space mask zeroed at inference, and GT-depth TSDF fusion without the model; the semi-dense points are scored against the GT
 //! mesh directly (Acc and Prec only, as in the paper). Metrics are the evaluator's per scene,
 //! averaged over scenes; runtime is the lockstep per-snippet stage times and the real-time
 //! factor of the evl-cpu runs. The markdown states the command, the data and what the paper
@@ -19,7 +19,9 @@ use egovox_metrics::{
 };
 use nalgebra::Point3;
 
-use crate::cli::{BusArgs, ModelArgs, PipelineArgs, SurfaceArg};
+use crate::benchmark_cmd::{BenchmarkArgs, GraphVariant, run_datasets};
+use crate::cli::ModelArgs;
+use egovox_metrics::benchmark::BenchmarkResults;
 
 /// One configuration of the graph.
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
@@ -47,6 +49,16 @@ impl Variant {
         }
     }
 
+    /// How the graph runs for this variant.
+    fn graph(self) -> GraphVariant {
+        GraphVariant {
+            no_model: self == Variant::GtDepth,
+            no_points: self == Variant::NoPoints,
+            no_free_space: self == Variant::NoFreeSpace,
+            gt_depth_surface: self == Variant::GtDepth,
+        }
+    }
+
     fn dir(self) -> &'static str {
         match self {
             Variant::EvlCpu => "evl-cpu",
@@ -68,48 +80,37 @@ pub struct ValBench {
     pub command_line: String,
 }
 
-fn scene_dirs(b: &ValBench) -> anyhow::Result<Vec<PathBuf>> {
-    if let Some(d) = &b.data {
-        let mut dirs: Vec<PathBuf> = std::fs::read_dir(d)
-            .with_context(|| format!("reading {}", d.display()))?
-            .filter_map(|e| e.ok())
-            .filter(|e| e.file_name().to_string_lossy().starts_with("scene_"))
-            .map(|e| e.path())
-            .collect();
-        dirs.sort();
-        dirs.truncate(b.count as usize);
-        if dirs.is_empty() {
-            bail!("no scene_* folder in {}", d.display());
+/// The scene folders: `--data`'s (as `egovox benchmark --sim` lists them), or N val scenes
+/// simulated into OUT/scenes. Returns the folder holding them and the scenes.
+fn scene_dirs(b: &ValBench) -> anyhow::Result<(PathBuf, Vec<PathBuf>)> {
+    let root = match &b.data {
+        Some(d) => d.clone(),
+        None => {
+            let root = b.out.join("scenes");
+            for k in 0..b.count {
+                let seed = egovox_sim::Split::Val.seed_range().0 + k;
+                let dir = root.join(format!("scene_{seed}"));
+                if !dir.join("sim_metadata.json").exists() {
+                    let cfg = egovox_sim::SimConfig::new(seed, b.seconds);
+                    egovox_sim::simulate(&cfg, &dir)
+                        .with_context(|| format!("simulating scene {seed}"))?;
+                }
+            }
+            root
         }
-        return Ok(dirs);
-    }
-    let root = b.out.join("scenes");
-    let mut dirs = Vec::new();
-    for k in 0..b.count {
-        let seed = egovox_sim::Split::Val.seed_range().0 + k;
-        let dir = root.join(format!("scene_{seed}"));
-        if !dir.join("sim_metadata.json").exists() {
-            let cfg = egovox_sim::SimConfig::new(seed, b.seconds);
-            egovox_sim::simulate(&cfg, &dir).with_context(|| format!("simulating scene {seed}"))?;
-        }
-        dirs.push(dir);
-    }
-    Ok(dirs)
-}
-
-fn import(scene: &Path, out: &Path) -> anyhow::Result<()> {
-    if out.exists() {
-        return Ok(());
-    }
-    let options = egovox_import::ImportOptions {
-        depth_every: 5,
-        depth_streams: Some(vec!["rgb".into()]),
-        depth_encoding: egovox_proto::v1::DepthEncoding::PngU16Mm,
-        ..Default::default()
     };
-    egovox_import::import_ase(scene, out, &options)
-        .with_context(|| format!("importing {}", scene.display()))?;
-    Ok(())
+    let mut dirs: Vec<PathBuf> = crate::benchmark_cmd::sim_sequences(&root)?
+        .into_iter()
+        .filter_map(|(_, d)| d)
+        .collect();
+    dirs.truncate(b.count as usize);
+    if dirs.is_empty() {
+        bail!(
+            "no scene folder (with a trajectory.csv) in {}",
+            root.display()
+        );
+    }
+    Ok((root, dirs))
 }
 
 /// Acc (mean distance, m) and Prec@5cm of the scene's semi-dense points against its GT mesh.
@@ -156,65 +157,76 @@ fn f3(v: Option<f64>) -> String {
     v.map_or("-".into(), |v| format!("{v:.3}"))
 }
 
-/// Runs the benchmark and writes the markdown.
+/// Runs the benchmark and writes the markdown: each variant is `egovox benchmark --sim` over the
+/// scenes (the same per-sequence runs, results and tables, one output folder per variant,
+/// imports shared), then the val tables from the runs' reports.
 pub async fn run(b: ValBench) -> anyhow::Result<()> {
     std::fs::create_dir_all(&b.out).with_context(|| format!("creating {}", b.out.display()))?;
-    let scenes = scene_dirs(&b)?;
-    let mut reports: Vec<Vec<Report>> = vec![Vec::new(); Variant::ALL.len()];
+    let (root, scenes) = scene_dirs(&b)?;
     let mut points = Vec::new();
-    let started = std::time::Instant::now();
     for scene in &scenes {
-        let name = scene
-            .file_name()
-            .map(|n| n.to_string_lossy().to_string())
-            .unwrap_or_default();
-        let mcap = b.out.join("recordings").join(format!("{name}.mcap"));
-        std::fs::create_dir_all(mcap.parent().unwrap_or(&b.out))?;
-        import(scene, &mcap)?;
         points.push(points_surface(scene)?);
-        for (vi, v) in Variant::ALL.iter().enumerate() {
-            let args = PipelineArgs {
-                recording: Some(mcap.clone()),
-                out: Some(b.out.join("runs").join(&name).join(v.dir())),
-                pace: egovox_bus::Pace::Lockstep,
-                rate: 0.0,
-                no_record: true,
-                surface: if *v == Variant::GtDepth {
-                    SurfaceArg::GtDepth
-                } else {
-                    SurfaceArg::Occupancy
-                },
-                surface_distance: Default::default(),
-                no_model: *v == Variant::GtDepth,
-                model: b.model.clone(),
-                stride: 0.5,
-                no_points: *v == Variant::NoPoints,
-                no_free_space: *v == Variant::NoFreeSpace,
-                view: false,
-                viewer: crate::cli::ViewerAddrs::unbound(),
-                foxglove: false,
-                bus: BusArgs::private("egovox-bench"),
-            };
-            let opts = crate::demo::GraphOptions {
-                quiet: true,
-                ..Default::default()
-            };
-            let report = crate::demo::run_graph(args, opts)
-                .await
-                .with_context(|| format!("{} on {name}", v.name()))?;
-            let snip = snippet(|d| d.map)(&report);
-            eprintln!(
-                "[{:>6.0}s] {name} {}: snippet mAP {} sequence mAP {} surface acc {}",
-                started.elapsed().as_secs_f64(),
+    }
+    let mut reports: Vec<Vec<Report>> = vec![Vec::new(); Variant::ALL.len()];
+    let mut sim_tables = String::new();
+    for (vi, v) in Variant::ALL.iter().enumerate() {
+        eprintln!(
+            "bench --split val: {} over {} scenes",
+            v.name(),
+            scenes.len()
+        );
+        let out = b.out.join("runs").join(v.dir());
+        let args = BenchmarkArgs {
+            cmd: None,
+            ase: None,
+            ase_meshes: None,
+            adt: None,
+            adt_meshes: None,
+            sim: Some(root.clone()),
+            aeo: None,
+            num_seqs: Some(scenes.len()),
+            num_snips: None,
+            shard: None,
+            model: b.model.clone(),
+            stride: 0.5,
+            surface_distance: Default::default(),
+            out: Some(out.clone()),
+        };
+        let md = run_datasets(&args, v.graph(), Some(&b.out.join("recordings"))).await?;
+        if *v == Variant::EvlCpu {
+            sim_tables = md;
+        }
+        let results = BenchmarkResults::read(std::slice::from_ref(&out))?;
+        if let Some(k) = results.skipped.first() {
+            bail!(
+                "{} on {}: {} (see {})",
                 v.name(),
-                f3(snip),
-                f3(sequence(|d| d.map)(&report)),
-                f3(surface(|m| m.acc)(&report))
+                k.sequence,
+                k.reason,
+                out.display()
             );
+        }
+        for scene in &scenes {
+            let name = scene.file_name().unwrap_or_default().to_string_lossy();
+            let path = out.join("sim").join(name.as_ref()).join("report.json");
+            let text = std::fs::read_to_string(&path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            let report: Report = serde_json::from_str(&text)
+                .with_context(|| format!("{} is not a report", path.display()))?;
             reports[vi].push(report);
         }
     }
-    let md = markdown(&b, &scenes, &reports, &points);
+    let mut md = markdown(&b, &scenes, &reports, &points);
+    md.push_str(
+        "\n## The evl-cpu runs in `egovox benchmark --sim`'s tables\n\nThe evl-cpu runs above as \
+         `egovox benchmark --sim` reports them (its sequence mAP is one evaluation of all \
+         scenes' tracked boxes, one group per scene; the table above averages the per-scene \
+         values):\n",
+    );
+    // Its sections (after the title and header), one heading level down.
+    let tables = sim_tables.split_once("\n## ").map_or("", |(_, t)| t);
+    md.push_str("\n### ");
+    md.push_str(&tables.replace("\n## ", "\n### "));
     let local = b.out.join("BENCHMARK.md");
     std::fs::write(&local, &md).with_context(|| format!("writing {}", local.display()))?;
     if let Some(dir) = b.doc.parent().filter(|d| !d.as_os_str().is_empty()) {

@@ -232,19 +232,48 @@ fn listed_sequences(dir: &Path, list: &str, recording: &str) -> anyhow::Result<S
 }
 
 /// The scenes of a simulated split: every sub-folder with a `trajectory.csv`.
-fn sim_sequences(dir: &Path) -> anyhow::Result<Sequences> {
+pub(crate) fn sim_sequences(dir: &Path) -> anyhow::Result<Sequences> {
     folders_where(dir, |d| d.join("trajectory.csv").is_file())
+}
+
+/// How the graph runs on each sequence: the benchmark's own configuration (`Default`), or one of
+/// the variants `egovox bench --split val` compares (masks zeroed, GT-depth fusion).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct GraphVariant {
+    /// Run no model (GT-depth fusion only).
+    pub no_model: bool,
+    /// Zero the point mask at inference.
+    pub no_points: bool,
+    /// Zero the free-space mask at inference.
+    pub no_free_space: bool,
+    /// Fuse GT depth instead of the occupancy predictions.
+    pub gt_depth_surface: bool,
 }
 
 /// Runs `egovox benchmark` (or its merge).
 pub async fn run(args: BenchmarkArgs) -> anyhow::Result<()> {
     if let Some(BenchmarkCommand::Merge { outs, out }) = &args.cmd {
-        return write_tables(
+        let md = write_tables(
             outs,
             out,
             &format!("Merged from {} output folders.", outs.len()),
-        );
+        )?;
+        println!("{md}");
+        return Ok(());
     }
+    let md = run_datasets(&args, GraphVariant::default(), None).await?;
+    println!("{md}");
+    Ok(())
+}
+
+/// Runs every sequence of the datasets `args` names with `variant` and writes OUT/BENCHMARK.md;
+/// returns its text. `imports`: one folder for the imported recordings (`<dataset>-<seq>.mcap`),
+/// shared by runs of several variants; None keeps each in its sequence folder.
+pub async fn run_datasets(
+    args: &BenchmarkArgs,
+    variant: GraphVariant,
+    imports: Option<&Path>,
+) -> anyhow::Result<String> {
     let out = args
         .out
         .clone()
@@ -356,7 +385,18 @@ pub async fn run(args: BenchmarkArgs) -> anyhow::Result<()> {
             let _ = std::fs::remove_file(seq_out.join(SKIPPED_FILE));
             let t0 = Instant::now();
             let outcome = match dir {
-                Some(d) => run_sequence(&args, &ds, name, d, &seq_out, bar.clone()).await,
+                Some(d) => {
+                    let run = SequenceRun {
+                        args,
+                        ds: &ds,
+                        name,
+                        src: d,
+                        out: &seq_out,
+                        variant,
+                        imports,
+                    };
+                    run_sequence(run, bar.clone()).await
+                }
                 None => Err(anyhow::anyhow!(
                     "in the sequence list but not in {}",
                     ds.dir.display()
@@ -427,39 +467,74 @@ fn write_json<T: serde::Serialize>(path: &Path, v: &T) -> anyhow::Result<()> {
         .with_context(|| format!("writing {}", path.display()))
 }
 
-/// Reads the results of `outs` and writes `dir/BENCHMARK.md` (and prints it).
-fn write_tables(outs: &[PathBuf], dir: &Path, header: &str) -> anyhow::Result<()> {
+/// Reads the results of `outs` and writes `dir/BENCHMARK.md`; returns its text.
+fn write_tables(outs: &[PathBuf], dir: &Path, header: &str) -> anyhow::Result<String> {
     let results = BenchmarkResults::read(outs).context("reading the per-sequence results")?;
     let md = benchmark_markdown(&results, header, &DetectionEvalConfig::default())?;
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let path = dir.join("BENCHMARK.md");
     std::fs::write(&path, &md).with_context(|| format!("writing {}", path.display()))?;
-    println!("{md}");
     eprintln!(
         "{} sequences done, {} skipped; tables in {}",
         results.done.len(),
         results.skipped.len(),
         path.display()
     );
-    Ok(())
+    Ok(md)
+}
+
+/// One sequence of a benchmark run.
+struct SequenceRun<'a> {
+    args: &'a BenchmarkArgs,
+    ds: &'a Dataset,
+    /// The sequence's name.
+    name: &'a str,
+    /// Its folder.
+    src: &'a Path,
+    /// Its output folder.
+    out: &'a Path,
+    variant: GraphVariant,
+    /// Where imports are kept when not in `out` (see [`run_datasets`]).
+    imports: Option<&'a Path>,
 }
 
 /// One sequence: import (cached, with its GT mesh), GT scene CSV, the graph in lockstep, the
 /// result.
 async fn run_sequence(
-    args: &BenchmarkArgs,
-    ds: &Dataset,
-    name: &str,
-    shards: &Path,
-    out: &Path,
+    run: SequenceRun<'_>,
     bar: Option<indicatif::ProgressBar>,
 ) -> anyhow::Result<SequenceResult> {
+    let SequenceRun {
+        args,
+        ds,
+        name,
+        src: shards,
+        out,
+        variant,
+        imports,
+    } = run;
     let t0 = Instant::now();
-    let rec = out.join("input.mcap");
+    let rec = match imports {
+        Some(dir) => {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            dir.join(format!("{}-{name}.mcap", ds.name))
+        }
+        None => out.join("input.mcap"),
+    };
     let mesh = ds.mesh(name);
     let kind = ds.kind;
     if !rec.is_file() {
+        // Simulated scenes carry GT depth for every frame of every camera: every 5th RGB depth
+        // frame, PNG-compressed, is enough for GT-depth fusion and keeps the import small.
+        let sim_depth = kind == ImportKind::Ase;
         let options = ImportOptions {
+            depth_every: if sim_depth { 5 } else { 1 },
+            depth_streams: sim_depth.then(|| vec!["rgb".to_string()]),
+            depth_encoding: if sim_depth {
+                egovox_proto::v1::DepthEncoding::PngU16Mm
+            } else {
+                egovox_proto::v1::DepthEncoding::U16Mm
+            },
             // A scene folder imports its own gt_mesh.ply.
             gt_mesh: mesh.filter(|m| kind != ImportKind::Ase && m.is_file()),
             // ADT and AEO images come through projectaria-tools ($EGOVOX_PYTHON,
@@ -467,7 +542,7 @@ async fn run_sequence(
             python: egovox_aria::PythonConfig::from_env(),
             ..Default::default()
         };
-        let partial = out.join("input.mcap.partial");
+        let partial = rec.with_extension("mcap.partial");
         let (src, target) = (shards.to_path_buf(), partial.clone());
         tokio::task::spawn_blocking(move || import::import(kind, &src, &target, &options))
             .await
@@ -492,13 +567,17 @@ async fn run_sequence(
         pace: egovox_bus::Pace::Lockstep,
         rate: 0.0,
         no_record: true,
-        surface: SurfaceArg::Occupancy,
+        surface: if variant.gt_depth_surface {
+            SurfaceArg::GtDepth
+        } else {
+            SurfaceArg::Occupancy
+        },
         surface_distance: args.surface_distance,
-        no_model: false,
+        no_model: variant.no_model,
         model: args.model.clone(),
         stride: args.stride,
-        no_points: false,
-        no_free_space: false,
+        no_points: variant.no_points,
+        no_free_space: variant.no_free_space,
         view: false,
         viewer: ViewerAddrs::unbound(),
         foxglove: false,
