@@ -287,3 +287,54 @@ fn benchmark_reads_the_aeo_layout() {
     let row = format!("| egovox | {} | 1 |", joint.as_deref().unwrap_or("-"));
     assert!(md.contains(&row), "{row} not in\n{md}");
 }
+
+/// `--sim`: simulated scene folders through the same per-sequence pipeline, each with its own
+/// mesh and visibility; the sequence-level mAP agrees with `egovox eval obbs` on the outputs.
+#[test]
+fn benchmark_runs_simulated_scenes() {
+    let dir = tempfile::tempdir().unwrap();
+    let scenes = dir.path().join("val");
+    ok_both(
+        egovox()
+            .args(["sim", "--seed", "500000", "--seconds", "2.5", "--out"])
+            .arg(scenes.join("scene_500000"))
+            .output()
+            .unwrap(),
+        "sim",
+    );
+    let out = dir.path().join("out");
+    let (md, log) = ok_both(
+        egovox()
+            .arg("benchmark")
+            .arg("--sim")
+            .arg(&scenes)
+            .args(["--num-snips", "2", "--out"])
+            .arg(&out)
+            .output()
+            .unwrap(),
+        "benchmark --sim",
+    );
+    assert!(log.contains("sim/scene_500000:"), "{log}");
+    assert!(md.contains("## Simulated scenes"), "{md}");
+    let seq = out.join("sim/scene_500000");
+    let r = json(&seq.join("result.json"));
+    assert!(r["snippets"].as_u64().unwrap() >= 1, "{r}");
+    let report = json(&seq.join("report.json"));
+    assert_eq!(report["detection"]["snippet_ground_truth"], "visible");
+    let (eval, _) = ok_both(
+        egovox()
+            .args(["eval", "obbs", "--json", "--pred"])
+            .arg(seq.join("scene_obbs.csv"))
+            .arg("--gt")
+            .arg(seq.join("gt_scene_obbs.csv"))
+            .output()
+            .unwrap(),
+        "eval obbs",
+    );
+    let e: serde_json::Value = serde_json::from_str(eval.trim()).unwrap();
+    let (a, b) = (r["sequence_map"].as_f64(), e["map"].as_f64());
+    assert!(
+        a.zip(b).is_some_and(|(a, b)| (a - b).abs() < 1e-9),
+        "result {a:?} vs eval obbs {b:?}"
+    );
+}
