@@ -10,6 +10,9 @@
 //! not matched for 1 s (and for at least two updates in a row) are deleted. The scene output is
 //! the confirmed tracks after 3D NMS (IoU > 0.1 same class, > 0.15 any class). Ids are never
 //! reused.
+//! [`TrackerConfig::any_rate`] (what egovox's graph runs unless the model brings its own
+//! settings) confirms in time instead: a track matched over at least 0.5 s with at least two
+//! matches, which is what w > 5 means at the reference's 10 snippets a second, at any rate.
 //! Differences from the reference: time comes from the caller's stamps (the reference counts
 //! calls at 10 Hz), and an unconfirmed track survives one missed update at any snippet rate (at
 //! 10 Hz, 1 s is ten updates, so the rule only matters at slower rates); the snapped detection's
@@ -39,9 +42,10 @@ pub struct Detection {
     pub class_probs: Option<Vec<f32>>,
 }
 
-/// Tracker settings; [`TrackerConfig::released`] (the default) and [`TrackerConfig::paper`].
+/// Tracker settings; [`TrackerConfig::released`] (the default), [`TrackerConfig::paper`] and
+/// [`TrackerConfig::any_rate`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct TrackerConfig {
     /// Detections with prob <= this are ignored (0.25).
     pub min_assoc_prob: f32,
@@ -55,8 +59,16 @@ pub struct TrackerConfig {
     pub min_assoc_iou: f64,
     /// Cap on the running-average weight (30).
     pub max_weight: f64,
-    /// A track is confirmed when its weight is above this (5; paper: n_min = 2, i.e. 1).
+    /// A track is confirmed when its weight is above this (5; paper: n_min = 2, i.e. 1), unless
+    /// `confirm_after_s` is set.
     pub confirm_weight: f64,
+    /// Confirmation in time: when set, a track is confirmed once its matches span at least this
+    /// many seconds (birth to last match) and number at least `confirm_min_observations`,
+    /// whatever the snippet rate, and `confirm_weight` is not used. None: the released count
+    /// rule (weight > 5 is six matches: 0.5 s at 10 snippets a second, 2.5 s at 2).
+    pub confirm_after_s: Option<f64>,
+    /// Matches (birth included) a track confirmed in time needs (2).
+    pub confirm_min_observations: u64,
     /// Unconfirmed tracks not matched for this long are deleted (1 s).
     pub unconfirmed_timeout_s: f64,
     /// Confirmed tracks not matched for this long are left out of the scene output, not deleted
@@ -91,6 +103,8 @@ impl TrackerConfig {
             min_assoc_iou: 0.2,
             max_weight: 30.0,
             confirm_weight: 5.0,
+            confirm_after_s: None,
+            confirm_min_observations: 2,
             unconfirmed_timeout_s: 1.0,
             hide_after_s: 5.0,
             nms_iou_same_class: Some(0.1),
@@ -108,6 +122,40 @@ impl TrackerConfig {
             confirm_weight: 1.0,
             nms_iou_any_class: None,
             ..Self::released()
+        }
+    }
+
+    /// The released settings with confirmation in time instead of by count, for any snippet
+    /// rate: confirmed after 0.5 s of matches (what weight > 5 means at the reference's 10
+    /// snippets a second) and at least 2 matches.
+    pub fn any_rate() -> Self {
+        Self {
+            confirm_after_s: Some(0.5),
+            confirm_min_observations: 2,
+            ..Self::released()
+        }
+    }
+
+    /// Reads a tracker config file (JSON): every key optional (the released value where absent),
+    /// unknown keys and out-of-range values refused with the key named.
+    pub fn from_json_file(path: &Path) -> Result<Self, SceneError> {
+        let bad = |reason: String| SceneError::Config {
+            what: "tracker config file",
+            reason: format!("{}: {reason}", path.display()),
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+        let cfg: TrackerConfig = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        cfg.validate().map_err(|e| bad(e.to_string()))?;
+        Ok(cfg)
+    }
+
+    /// Whether a track with these matches is confirmed.
+    fn confirms(&self, weight: f64, num_observations: u64, span_ns: i64) -> bool {
+        match self.confirm_after_s {
+            Some(s) => {
+                num_observations >= self.confirm_min_observations && span_ns >= secs_to_ns(s)
+            }
+            None => weight > self.confirm_weight,
         }
     }
 
@@ -139,6 +187,17 @@ impl TrackerConfig {
                 "tracker max_weight",
                 format!("must be >= 1, got {}", self.max_weight),
             );
+        }
+        if let Some(s) = self.confirm_after_s
+            && !(s.is_finite() && s >= 0.0)
+        {
+            return bad(
+                "tracker confirm_after_s",
+                format!("must be finite and >= 0, got {s}"),
+            );
+        }
+        if self.confirm_min_observations == 0 {
+            return bad("tracker confirm_min_observations", "must be >= 1".into());
         }
         if self.hide_after_s.is_nan() || self.hide_after_s < 0.0 {
             return bad(
@@ -199,7 +258,11 @@ pub struct Track {
 impl Track {
     /// Whether the track has enough observations to be reported.
     pub fn is_confirmed(&self, config: &TrackerConfig) -> bool {
-        self.weight > config.confirm_weight
+        config.confirms(
+            self.weight,
+            self.num_observations,
+            self.last_seen_ns.saturating_sub(self.first_seen_ns),
+        )
     }
 }
 
@@ -930,6 +993,85 @@ mod tests {
             class_id: 2,
             class_probs: None,
         }
+    }
+
+    /// In time, a track is confirmed after the same span at any snippet rate: at 10 Hz the
+    /// released count rule and `any_rate` agree (sixth match, 0.5 s); at 2 snippets a second
+    /// `any_rate` confirms at the second match (0.5 s) where the count rule waits for 2.5 s.
+    #[test]
+    fn confirmation_in_time_is_rate_independent() {
+        let d = lone_box();
+        let confirmed_at = |cfg: TrackerConfig, step_ns: i64| -> Option<i64> {
+            let mut t = ObbTracker::new(cfg).unwrap();
+            (0..20).find_map(|k| {
+                t.update(k * step_ns, std::slice::from_ref(&d)).unwrap();
+                (!t.scene_tracks().is_empty()).then_some(k * step_ns)
+            })
+        };
+        let half_s = 500_000_000;
+        assert_eq!(confirmed_at(TrackerConfig::released(), HZ_NS), Some(half_s));
+        assert_eq!(confirmed_at(TrackerConfig::any_rate(), HZ_NS), Some(half_s));
+        assert_eq!(
+            confirmed_at(TrackerConfig::released(), half_s),
+            Some(5 * half_s)
+        );
+        assert_eq!(
+            confirmed_at(TrackerConfig::any_rate(), half_s),
+            Some(half_s)
+        );
+        // At one snippet a second the 0.5 s span needs the second match too.
+        assert_eq!(
+            confirmed_at(TrackerConfig::any_rate(), 2 * half_s),
+            Some(2 * half_s)
+        );
+        // A minimum count still applies when the span is 0.
+        let cfg = TrackerConfig {
+            confirm_after_s: Some(0.0),
+            confirm_min_observations: 3,
+            ..TrackerConfig::released()
+        };
+        assert_eq!(confirmed_at(cfg, HZ_NS), Some(2 * HZ_NS));
+    }
+
+    /// Settings files: absent keys are the released values; unknown keys and bad values are
+    /// refused with the key and the file named.
+    #[test]
+    fn config_files_are_checked_key_by_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("t.tracker.json");
+        std::fs::write(&p, r#"{"confirm_after_s": 0.3, "min_birth_prob": 0.4}"#).unwrap();
+        let c = TrackerConfig::from_json_file(&p).unwrap();
+        assert_eq!(c.confirm_after_s, Some(0.3));
+        assert_eq!(c.min_birth_prob, 0.4);
+        assert_eq!(c.cost_class, TrackerConfig::released().cost_class);
+        for (text, key) in [
+            (r#"{"confirm_after": 0.3}"#, "confirm_after"),
+            (r#"{"confirm_after_s": -1}"#, "confirm_after_s"),
+            (r#"{"min_birth_prob": 1.5}"#, "min_birth_prob"),
+            (r#"{"unconfirmed_timeout_s": -2}"#, "unconfirmed_timeout_s"),
+            (
+                r#"{"confirm_min_observations": 0}"#,
+                "confirm_min_observations",
+            ),
+        ] {
+            std::fs::write(&p, text).unwrap();
+            let e = TrackerConfig::from_json_file(&p).unwrap_err().to_string();
+            assert!(
+                e.contains(key) && e.contains("t.tracker.json"),
+                "{text}: {e}"
+            );
+        }
+        // A snapshot of the settings before confirmation in time existed still restores.
+        let mut snap = ObbTracker::new(TrackerConfig::released())
+            .unwrap()
+            .snapshot();
+        let mut v = serde_json::to_value(&snap).unwrap();
+        let cfg = v["config"].as_object_mut().unwrap();
+        cfg.remove("confirm_after_s");
+        cfg.remove("confirm_min_observations");
+        snap = serde_json::from_value(v).unwrap();
+        assert_eq!(snap.config, TrackerConfig::released());
+        ObbTracker::from_snapshot(snap).unwrap();
     }
 
     #[test]

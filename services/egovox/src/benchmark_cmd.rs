@@ -483,6 +483,18 @@ fn write_tables(outs: &[PathBuf], dir: &Path, header: &str) -> anyhow::Result<St
     Ok(md)
 }
 
+/// How simulated scenes are imported for runs: they carry GT depth for every frame of every
+/// camera, and every 5th RGB depth frame, PNG-compressed, is enough for GT-depth fusion while
+/// keeping the import small.
+pub(crate) fn sim_import_options() -> ImportOptions {
+    ImportOptions {
+        depth_every: 5,
+        depth_streams: Some(vec!["rgb".to_string()]),
+        depth_encoding: egovox_proto::v1::DepthEncoding::PngU16Mm,
+        ..Default::default()
+    }
+}
+
 /// One sequence of a benchmark run.
 struct SequenceRun<'a> {
     args: &'a BenchmarkArgs,
@@ -524,23 +536,18 @@ async fn run_sequence(
     let mesh = ds.mesh(name);
     let kind = ds.kind;
     if !rec.is_file() {
-        // Simulated scenes carry GT depth for every frame of every camera: every 5th RGB depth
-        // frame, PNG-compressed, is enough for GT-depth fusion and keeps the import small.
-        let sim_depth = kind == ImportKind::Ase;
+        let base = if kind == ImportKind::Ase {
+            sim_import_options()
+        } else {
+            ImportOptions::default()
+        };
         let options = ImportOptions {
-            depth_every: if sim_depth { 5 } else { 1 },
-            depth_streams: sim_depth.then(|| vec!["rgb".to_string()]),
-            depth_encoding: if sim_depth {
-                egovox_proto::v1::DepthEncoding::PngU16Mm
-            } else {
-                egovox_proto::v1::DepthEncoding::U16Mm
-            },
             // A scene folder imports its own gt_mesh.ply.
             gt_mesh: mesh.filter(|m| kind != ImportKind::Ase && m.is_file()),
             // ADT and AEO images come through projectaria-tools ($EGOVOX_PYTHON,
             // $EGOVOX_TOOLS_DIR).
             python: egovox_aria::PythonConfig::from_env(),
-            ..Default::default()
+            ..base
         };
         let partial = rec.with_extension("mcap.partial");
         let (src, target) = (shards.to_path_buf(), partial.clone());

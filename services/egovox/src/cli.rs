@@ -54,6 +54,10 @@ pub enum Command {
     /// through the graph in lockstep, per-sequence JSON and the paper's tables (resumable,
     /// shardable; `merge` joins shards).
     Benchmark(Box<crate::benchmark_cmd::BenchmarkArgs>),
+    /// Tune a model's companions on simulated train scenes: `tune tracker` searches the
+    /// tracker's thresholds (or scores given settings) from recorded per-snippet detections.
+    #[command(subcommand)]
+    Tune(crate::tune_cmd::TuneCommand),
     /// Loop a recording through the whole pipeline for a set time, sampling RSS, CPU, per-stage
     /// latency and drops; writes DIR/soak.json and DIR/soak.png.
     Soak(Box<crate::soak::SoakArgs>),
@@ -117,7 +121,7 @@ pub enum NodeCommand {
 }
 
 /// The EVL model a node runs.
-#[derive(Args, Debug, Clone)]
+#[derive(Args, Debug, Clone, Default)]
 pub struct ModelArgs {
     /// Model config (default crates/evl/configs/cpu.json).
     #[arg(long)]
@@ -130,6 +134,11 @@ pub struct ModelArgs {
     /// lite/release checkpoint that does not hold them.
     #[arg(long)]
     pub backbone_weights: Option<PathBuf>,
+    /// Tracker settings (JSON, the keys of `egovox_scene::TrackerConfig`; absent keys take the
+    /// released values). Default: `<weights stem>.tracker.json` beside the weights when there is
+    /// one (tuned for that model), else the released settings with confirmation in time.
+    #[arg(long)]
+    pub tracker_config: Option<PathBuf>,
 }
 
 /// `rel` under the working directory when it exists there, else under the source tree.
@@ -154,6 +163,25 @@ impl ModelArgs {
             .clone()
             .unwrap_or_else(|| shipped("models/evl-cpu.safetensors"))
     }
+    /// The tracker settings file that goes with the model: `--tracker-config`, else the one
+    /// beside the weights, when there is one.
+    pub fn tracker_config_path(&self) -> Option<PathBuf> {
+        if let Some(p) = &self.tracker_config {
+            return Some(p.clone());
+        }
+        let beside = self.weights_path().with_extension("tracker.json");
+        beside.is_file().then_some(beside)
+    }
+
+    /// The tracker settings: [`Self::tracker_config_path`]'s, else
+    /// [`egovox_scene::TrackerConfig::any_rate`]; a bad file is an error naming it and the key.
+    pub fn tracker(&self) -> anyhow::Result<egovox_scene::TrackerConfig> {
+        match self.tracker_config_path() {
+            Some(p) => Ok(egovox_scene::TrackerConfig::from_json_file(&p)?),
+            None => Ok(egovox_scene::TrackerConfig::any_rate()),
+        }
+    }
+
     /// The config, weights and backbone files.
     pub fn files(&self) -> egovox_evl::model::ModelFiles {
         egovox_evl::model::ModelFiles {
@@ -263,9 +291,16 @@ pub struct TrackerArgs {
     pub state: Option<PathBuf>,
     #[arg(long, default_value_t = 10)]
     pub snapshot_every: u64,
-    /// The paper's tracker settings instead of the released ones.
-    #[arg(long)]
+    /// The paper's tracker settings.
+    #[arg(long, conflicts_with_all = ["tracker_config", "released"])]
     pub paper: bool,
+    /// The released settings (confirmation by count, made for 10 snippets a second).
+    #[arg(long, conflicts_with = "tracker_config")]
+    pub released: bool,
+    /// Tracker settings file (JSON; absent keys take the released values). Default: the one
+    /// beside the shipped model's weights, as the demo graph uses it.
+    #[arg(long)]
+    pub tracker_config: Option<PathBuf>,
     /// Write the final scene in efm3d's OBB CSV format here.
     #[arg(long)]
     pub out_csv: Option<PathBuf>,

@@ -397,6 +397,7 @@ async fn start_nodes(
         }));
         let ctx = node("tracker").await?;
         let cfg = egovox_tracker::TrackerNodeConfig {
+            tracker: args.model.tracker()?,
             stop_on_eos: true,
             upstream: Some("detector".into()),
             ..Default::default()

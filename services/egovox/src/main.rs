@@ -16,6 +16,7 @@ mod model_cmd;
 mod sim_cmd;
 mod soak;
 mod train_cmd;
+mod tune_cmd;
 
 use std::time::Duration;
 
@@ -104,6 +105,7 @@ async fn dispatch(cmd: Command) -> anyhow::Result<()> {
         Command::Demo(a) => demo::run_pipeline(a, true).await,
         Command::Infer(a) => infer_cmd::run(*a).await,
         Command::Benchmark(a) => benchmark_cmd::run(*a).await,
+        Command::Tune(c) => tune_cmd::run(c).await,
         Command::Soak(a) => soak::run(*a).await,
         Command::MakeRecording {
             out,
@@ -311,10 +313,12 @@ async fn run_node(node: NodeCommand) -> anyhow::Result<()> {
             let bus = Bus::open(&a.bus.to_config()).await?;
             let ctx = NodeContext::new(&bus, &a.name, a.pace, shutdown).await?;
             let cfg = egovox_tracker::TrackerNodeConfig {
-                tracker: if a.paper {
-                    egovox_scene::TrackerConfig::paper()
-                } else {
-                    egovox_scene::TrackerConfig::released()
+                tracker: match (&a.tracker_config, a.paper, a.released) {
+                    (Some(p), _, _) => egovox_scene::TrackerConfig::from_json_file(p)?,
+                    (None, true, _) => egovox_scene::TrackerConfig::paper(),
+                    (None, false, true) => egovox_scene::TrackerConfig::released(),
+                    // What the demo graph runs with the shipped model.
+                    (None, false, false) => cli::ModelArgs::default().tracker()?,
                 },
                 state: a.state.clone(),
                 snapshot_every: a.snapshot_every,

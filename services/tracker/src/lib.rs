@@ -1,7 +1,8 @@
 //! Tracker node: per-snippet detections (`pred/obbs`) become tracked scene boxes (`scene/obbs`).
 //!
-//! Every `pred/obbs` message is one tracker update (`egovox_scene::ObbTracker`, released
-//! defaults); after each update the scene (confirmed tracks after 3D NMS, `instance_id` = track
+//! Every `pred/obbs` message is one tracker update (`egovox_scene::ObbTracker` with the
+//! node's `TrackerConfig`: `egovox node tracker` and the demo graph take the model's tuned
+//! settings file when there is one, else confirmation in time; `--released` gives the reference's); after each update the scene (confirmed tracks after 3D NMS, `instance_id` = track
 //! id) is published on `scene/obbs` and kept for the `scene/obbs` queryable, so a viewer that joins
 //! late gets it at once; at the end of the stream the scene is every confirmed track of the
 //! sequence (the live one hides tracks unseen for `hide_after_s`). With `state`, the tracker's
