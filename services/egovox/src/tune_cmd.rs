@@ -69,6 +69,8 @@ struct Run {
     snippets: Vec<v1::Boxes>,
     /// The GT scene: each GT box where it was last seen.
     ground_truth: Vec<GroundTruth>,
+    /// The run's snippet-level mAP (the evaluator's; the tracker does not change it).
+    snippet_map: Option<f64>,
 }
 
 /// Runs `egovox tune`.
@@ -96,15 +98,20 @@ pub async fn run(cmd: TuneCommand) -> anyhow::Result<()> {
     }
     let eval = DetectionEvalConfig::default();
     if !args.evaluate.is_empty() {
-        println!("| setting | stride (s) | sequence mAP | sequence mAP@0.25 | tracks per scene |");
-        println!("|---|---|---|---|---|");
+        println!(
+            "| setting | stride (s) | snippet mAP | sequence mAP | sequence mAP@0.25 | tracks per scene |"
+        );
+        println!("|---|---|---|---|---|---|");
         for name in &args.evaluate {
             let cfg = named_setting(name)?;
             for &stride in &args.strides {
                 let rows: Vec<&Run> = runs.iter().filter(|r| r.stride == stride).collect();
                 let (map, map25, tracks) = score(&cfg, &rows, &eval)?;
+                let snip: Vec<f64> = rows.iter().filter_map(|r| r.snippet_map).collect();
+                let snip = (!snip.is_empty()).then(|| snip.iter().sum::<f64>() / snip.len() as f64);
                 println!(
-                    "| {name} | {stride} | {map:.3} | {map25:.3} | {:.1} |",
+                    "| {name} | {stride} | {} | {map:.3} | {map25:.3} | {:.1} |",
+                    snip.map_or_else(|| "-".into(), |m| format!("{m:.3}")),
                     tracks as f64 / rows.len() as f64
                 );
             }
@@ -274,7 +281,14 @@ async fn record_run(args: &TuneTrackerArgs, scene: &Path, stride: f64) -> anyhow
             .await
             .with_context(|| format!("running {name} at stride {stride} s"))?;
     }
-    read_run(&recorded, name, stride)
+    let mut run = read_run(&recorded, name, stride)?;
+    let report_path = out.join("report.json");
+    let text = std::fs::read_to_string(&report_path)
+        .with_context(|| format!("reading {}", report_path.display()))?;
+    let report: egovox_metrics::Report = serde_json::from_str(&text)
+        .with_context(|| format!("{} is not a report", report_path.display()))?;
+    run.snippet_map = report.detection.snippet.and_then(|d| d.map);
+    Ok(run)
 }
 
 /// The `pred/obbs` messages and the GT scene of a recorded run.
@@ -320,5 +334,67 @@ fn read_run(path: &Path, scene: String, stride: f64) -> anyhow::Result<Run> {
         stride,
         snippets,
         ground_truth,
+        snippet_map: None,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use egovox_geom::Obb;
+    use nalgebra::Vector3;
+
+    /// Four snippets a second apart, each detecting the two GT boxes exactly: confirmation in
+    /// time reports both (mAP 1), the released count rule (six matches) reports none (mAP 0).
+    #[test]
+    fn scores_follow_the_tracker_settings() {
+        let gt: Vec<(Obb, u32)> = vec![
+            (
+                Obb::from_center_size_yaw(Vector3::new(1.0, 0.0, 0.5), Vector3::repeat(1.0), 0.0),
+                3,
+            ),
+            (
+                Obb::from_center_size_yaw(
+                    Vector3::new(-2.0, 1.0, 0.4),
+                    Vector3::new(2.0, 1.0, 0.8),
+                    0.3,
+                ),
+                0,
+            ),
+        ];
+        let snippets = (0..4)
+            .map(|k| v1::Boxes {
+                header: Some(v1::Header {
+                    stamp_ns: k * 1_000_000_000,
+                    seq: k as u64,
+                    recording_id: String::new(),
+                }),
+                boxes: gt
+                    .iter()
+                    .map(|(o, c)| v1::OrientedBox::from_obb(o, *c as i32, "", -1, 0.9))
+                    .collect(),
+                ..Default::default()
+            })
+            .collect();
+        let run = Run {
+            scene: "s".into(),
+            stride: 1.0,
+            snippets,
+            ground_truth: gt
+                .iter()
+                .map(|(obb, class_id)| GroundTruth {
+                    obb: *obb,
+                    class_id: *class_id,
+                })
+                .collect(),
+            snippet_map: None,
+        };
+        let eval = DetectionEvalConfig::default();
+        let (map, _, tracks) = score(&TrackerConfig::any_rate(), &[&run], &eval).unwrap();
+        assert_eq!((map, tracks), (1.0, 2));
+        let (map, _, tracks) = score(&TrackerConfig::released(), &[&run], &eval).unwrap();
+        assert_eq!((map, tracks), (0.0, 0));
+        assert!(candidates().iter().all(|c| c.validate().is_ok()));
+        assert!(named_setting("no-such-file.json").is_err());
+    }
 }
