@@ -13,7 +13,7 @@ RUN apt-get update \
  && useradd --system --uid 10001 --create-home --home-dir /var/lib/egovox egovox
 COPY --from=build /src/target/release/egovox /usr/local/bin/egovox
 # The layout the binary looks for relative to its working directory.
-COPY models/evl-cpu.safetensors /opt/egovox/models/
+COPY models/evl-cpu.safetensors models/evl-cpu.tracker.json /opt/egovox/models/
 COPY crates/evl/configs /opt/egovox/crates/evl/configs
 COPY recordings/sim-demo.mcap /opt/egovox/recordings/
 COPY deploy/config /etc/egovox

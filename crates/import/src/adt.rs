@@ -27,7 +27,7 @@ use egovox_proto::{topics, v1};
 use serde_json::Value;
 
 use crate::ImportError;
-use crate::gt_objects::ObjectTables;
+use crate::gt_objects::{ObjectTables, read_instance_categories};
 use crate::mps::{check_gravity, factory_of, write_vrs_frame};
 use crate::report::ImportReport;
 use crate::sink::{Plan, SceneItem, Sink, prio, stream_rank};
@@ -321,11 +321,6 @@ fn read_metadata(src: &Path) -> Option<BTreeMap<String, String>> {
     )
 }
 
-/// One ADT instance of `instances.json`.
-struct Instance {
-    category: String,
-}
-
 /// Reads ADT's boxes, poses and instances and builds the `gt/obbs` messages (time, boxes).
 /// Categories map onto the ASE taxonomy where [`map_category`] knows them, else `class_id` -1
 /// and the ADT category; an object without an instance entry has class -1 and no name.
@@ -342,7 +337,7 @@ pub(crate) fn read_adt_boxes(
         return Ok(Vec::new());
     }
     let instances = if inst_path.is_file() {
-        read_instances(&inst_path, diag)?
+        read_instance_categories(&inst_path, diag)?
     } else {
         diag.note("no instances.json: every box has class_id -1 and no class name");
         HashMap::new()
@@ -352,9 +347,9 @@ pub(crate) fn read_adt_boxes(
     let mut unknown_instances = BTreeSet::new();
     for uid in tables.objects() {
         let class = match instances.get(&uid) {
-            Some(inst) => match map_category(&inst.category) {
+            Some(category) => match map_category(category) {
                 Some((id, name)) => (id, name.to_string()),
-                None => (-1, inst.category.clone()),
+                None => (-1, category.clone()),
             },
             None => {
                 unknown_instances.insert(uid);
@@ -370,44 +365,6 @@ pub(crate) fn read_adt_boxes(
             format!("object {uid} has no entry; its box has class_id -1 and no class name"),
         )?;
     }
-    Ok(out)
-}
-
-fn read_instances(
-    path: &Path,
-    diag: &mut Diagnostics,
-) -> Result<HashMap<u64, Instance>, FormatError> {
-    let text = std::fs::read_to_string(path).map_err(|e| FormatError::io(path, e))?;
-    let v: Value = serde_json::from_str(&text).map_err(|e| {
-        FormatError::parse(
-            Location::line(path, e.line() as u64),
-            format!("not JSON: {e}"),
-        )
-    })?;
-    let obj = v.as_object().ok_or_else(|| {
-        FormatError::parse(
-            Location::file(path),
-            "expected an object of instance id -> instance",
-        )
-    })?;
-    let mut out = HashMap::new();
-    for (k, inst) in obj {
-        let uid: u64 = k.parse().map_err(|_| {
-            FormatError::parse(
-                Location::file(path).with_column(k.clone()),
-                "instance key is not an integer id",
-            )
-        })?;
-        out.insert(
-            uid,
-            Instance {
-                category: inst["category"].as_str().unwrap_or("").to_string(),
-            },
-        );
-    }
-    let input = diag.input(path);
-    input.rows += out.len() as u64;
-    input.used += out.len() as u64;
     Ok(out)
 }
 

@@ -26,9 +26,8 @@ use egovox_aria::taxonomy::map_aeo_category;
 use egovox_aria::trajectory::Trajectory;
 use egovox_aria::{Diagnostics, FormatError, Location};
 use egovox_geom::Se3;
-use serde_json::Value;
 
-use crate::gt_objects::ObjectTables;
+use crate::gt_objects::{ObjectTables, read_instance_categories};
 use crate::mps::{MpsSource, import_mps_source};
 use crate::report::ImportReport;
 use crate::sink::SceneItem;
@@ -179,7 +178,7 @@ fn aeo_classes(
         });
     };
     let prototypes = if path.extension().is_some_and(|e| e == "json") {
-        read_instances_json(&path, diag)?
+        read_instance_categories(&path, diag)?
     } else {
         read_instances_csv(&path, diag)?
     };
@@ -243,40 +242,6 @@ fn read_instances_csv(
         }
         diag.input(path).used += 1;
     }
-    Ok(out)
-}
-
-/// `instances.json` (ADT's layout): instance id -> `category`.
-fn read_instances_json(
-    path: &Path,
-    diag: &mut Diagnostics,
-) -> Result<HashMap<u64, String>, FormatError> {
-    let text = std::fs::read_to_string(path).map_err(|e| FormatError::io(path, e))?;
-    let v: Value = serde_json::from_str(&text).map_err(|e| {
-        FormatError::parse(
-            Location::line(path, e.line() as u64),
-            format!("not JSON: {e}"),
-        )
-    })?;
-    let obj = v.as_object().ok_or_else(|| {
-        FormatError::parse(
-            Location::file(path),
-            "expected an object of instance id -> instance",
-        )
-    })?;
-    let mut out = HashMap::new();
-    for (k, inst) in obj {
-        let uid: u64 = k.parse().map_err(|_| {
-            FormatError::parse(
-                Location::file(path).with_column(k.clone()),
-                "instance key is not an integer id",
-            )
-        })?;
-        out.insert(uid, inst["category"].as_str().unwrap_or("").to_string());
-    }
-    let input = diag.input(path);
-    input.rows += out.len() as u64;
-    input.used += out.len() as u64;
     Ok(out)
 }
 

@@ -329,6 +329,40 @@ fn read_object_poses(pose_path: &Path, diag: &mut Diagnostics) -> Result<Timed<S
     Ok(poses)
 }
 
+/// `instances.json` (ADT's layout, also accepted in AEO folders): instance id -> `category`.
+pub(crate) fn read_instance_categories(
+    path: &Path,
+    diag: &mut Diagnostics,
+) -> Result<HashMap<u64, String>, FormatError> {
+    let text = std::fs::read_to_string(path).map_err(|e| FormatError::io(path, e))?;
+    let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
+        FormatError::parse(
+            Location::line(path, e.line() as u64),
+            format!("not JSON: {e}"),
+        )
+    })?;
+    let obj = v.as_object().ok_or_else(|| {
+        FormatError::parse(
+            Location::file(path),
+            "expected an object of instance id -> instance",
+        )
+    })?;
+    let mut out = HashMap::new();
+    for (k, inst) in obj {
+        let uid: u64 = k.parse().map_err(|_| {
+            FormatError::parse(
+                Location::file(path).with_column(k.clone()),
+                "instance key is not an integer id",
+            )
+        })?;
+        out.insert(uid, inst["category"].as_str().unwrap_or("").to_string());
+    }
+    let input = diag.input(path);
+    input.rows += out.len() as u64;
+    input.used += out.len() as u64;
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

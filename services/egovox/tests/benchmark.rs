@@ -21,6 +21,21 @@ fn json(p: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
 }
 
+/// `egovox eval obbs --json` of a sequence's tracked scene against its GT scene.
+fn eval_scene(seq: &Path) -> serde_json::Value {
+    let (eval, _) = ok_both(
+        egovox()
+            .args(["eval", "obbs", "--json", "--pred"])
+            .arg(seq.join("scene_obbs.csv"))
+            .arg("--gt")
+            .arg(seq.join("gt_scene_obbs.csv"))
+            .output()
+            .unwrap(),
+        "eval obbs",
+    );
+    serde_json::from_str(eval.trim()).unwrap()
+}
+
 #[test]
 fn benchmark_shards_merge_resume_and_match_eval() {
     let dir = tempfile::tempdir().unwrap();
@@ -110,17 +125,7 @@ fn benchmark_shards_merge_resume_and_match_eval() {
             r["snippets"].as_u64().unwrap() >= 1 && r["snippets"].as_u64().unwrap() <= 4,
             "{r}"
         );
-        let (eval, _) = ok_both(
-            egovox()
-                .args(["eval", "obbs", "--json", "--pred"])
-                .arg(seq.join("scene_obbs.csv"))
-                .arg("--gt")
-                .arg(seq.join("gt_scene_obbs.csv"))
-                .output()
-                .unwrap(),
-            "eval obbs",
-        );
-        let e: serde_json::Value = serde_json::from_str(eval.trim()).unwrap();
+        let e = eval_scene(&seq);
         let (a, b) = (r["sequence_map"].as_f64(), e["map"].as_f64());
         assert!(
             a.zip(b).is_some_and(|(a, b)| (a - b).abs() < 1e-9),
@@ -263,17 +268,7 @@ fn benchmark_reads_the_aeo_layout() {
     let gt = std::fs::read_to_string(s.join("gt_scene_obbs.csv")).unwrap();
     assert_eq!(gt.lines().count(), 1 + 54, "{gt}");
     let r = json(&s.join("result.json"));
-    let (eval, _) = ok_both(
-        egovox()
-            .args(["eval", "obbs", "--json", "--pred"])
-            .arg(s.join("scene_obbs.csv"))
-            .arg("--gt")
-            .arg(s.join("gt_scene_obbs.csv"))
-            .output()
-            .unwrap(),
-        "eval obbs",
-    );
-    let e: serde_json::Value = serde_json::from_str(eval.trim()).unwrap();
+    let e = eval_scene(&s);
     assert_eq!(r["snippets"], 0, "{r}");
     let num_gt: u64 = e["per_class"]
         .as_object()
@@ -321,17 +316,7 @@ fn benchmark_runs_simulated_scenes() {
     assert!(r["snippets"].as_u64().unwrap() >= 1, "{r}");
     let report = json(&seq.join("report.json"));
     assert_eq!(report["detection"]["snippet_ground_truth"], "visible");
-    let (eval, _) = ok_both(
-        egovox()
-            .args(["eval", "obbs", "--json", "--pred"])
-            .arg(seq.join("scene_obbs.csv"))
-            .arg("--gt")
-            .arg(seq.join("gt_scene_obbs.csv"))
-            .output()
-            .unwrap(),
-        "eval obbs",
-    );
-    let e: serde_json::Value = serde_json::from_str(eval.trim()).unwrap();
+    let e = eval_scene(&seq);
     let (a, b) = (r["sequence_map"].as_f64(), e["map"].as_f64());
     assert!(
         a.zip(b).is_some_and(|(a, b)| (a - b).abs() < 1e-9),
