@@ -21,6 +21,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use crate::config::{Aggregation, EncoderConfig, EvlConfig, UpsamplerConfig};
+use crate::feature_cache::FrameFeatureCache;
 use crate::lifter::{Lifter, voxel_centres};
 use crate::net3d::{DecodeConfig, HeadActivation, HeadsOutput, ObbDetections, simple_nms3d};
 use crate::snippet::{Snippet, VoxelGrid};
@@ -852,6 +853,18 @@ impl CpuEvl {
         grid: &VoxelGrid,
         ablation: InputAblation,
     ) -> Result<LiftedVolume, CpuEvlError> {
+        self.lift_volume_cached(snippet, grid, ablation, None)
+    }
+
+    /// [`Self::lift_volume`] with the encoder outputs of frames already encoded taken from
+    /// `cache` (and the new ones added to it): the same volume, each frame encoded once.
+    pub fn lift_volume_cached(
+        &self,
+        snippet: &Snippet,
+        grid: &VoxelGrid,
+        ablation: InputAblation,
+        mut cache: Option<&mut FrameFeatureCache>,
+    ) -> Result<LiftedVolume, CpuEvlError> {
         let mut times = StageTimes::default();
         if grid.dims_dhw != self.cfg.lifter.voxel_size_dhw {
             return Err(CpuEvlError::Input(format!(
@@ -865,7 +878,13 @@ impl CpuEvl {
             let s = snippet.stream(stream).ok_or_else(|| {
                 CpuEvlError::Input(format!("stream `{}` is not in the snippet", stream.name()))
             })?;
-            feats.push((self.encoder.forward(&s.images)?, &s.cams));
+            let f = match cache.as_deref_mut() {
+                Some(c) => c.features(stream, &s.images, &snippet.times_ns, |x| {
+                    self.encoder.forward(x)
+                })?,
+                None => self.encoder.forward(&s.images)?,
+            };
+            feats.push((f, &s.cams));
         }
         times.encode = t0.elapsed().as_secs_f64();
 

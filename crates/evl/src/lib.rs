@@ -13,6 +13,7 @@
 pub mod config;
 pub mod cpu;
 pub mod dpt;
+pub mod feature_cache;
 pub mod flops;
 pub mod lifter;
 pub mod live;

@@ -19,6 +19,7 @@ use candle_core::{DType, Device, Tensor};
 
 use crate::config::{ConfigError, EncoderConfig, EvlConfig};
 use crate::cpu::{CpuEvl, CpuEvlError, HeadSet, InputAblation, LiftedVolume};
+use crate::feature_cache::FrameFeatureCache;
 use crate::net3d::{HeadsOutput, ObbDetections};
 use crate::released::{ReleasedError, ReleasedEvl, VIT_PREFIX, state_dict_spec};
 use crate::snippet::{Snippet, VoxelGrid};
@@ -397,6 +398,21 @@ impl EvlModel {
     ) -> Result<LiftedVolume, ModelError> {
         Ok(match self {
             EvlModel::Cpu(m) => m.lift_volume(snippet, grid, ablation)?,
+            EvlModel::Released(m) => m.lift_volume(snippet, grid, ablation)?,
+        })
+    }
+
+    /// [`Self::lift_volume`] reusing the encoder outputs of frames in `cache` (the cpu model;
+    /// the released models encode every frame of every snippet for now).
+    pub fn lift_volume_cached(
+        &self,
+        snippet: &Snippet,
+        grid: &VoxelGrid,
+        ablation: InputAblation,
+        cache: &mut FrameFeatureCache,
+    ) -> Result<LiftedVolume, ModelError> {
+        Ok(match self {
+            EvlModel::Cpu(m) => m.lift_volume_cached(snippet, grid, ablation, Some(cache))?,
             EvlModel::Released(m) => m.lift_volume(snippet, grid, ablation)?,
         })
     }

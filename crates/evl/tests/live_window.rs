@@ -292,3 +292,58 @@ fn grid_round_trips_and_boxes_move_into_the_world() {
     let x_expect = grid.t_world_voxel.r * Vector3::new(0.3f64.cos(), 0.3f64.sin(), 0.0);
     assert!((x_world - x_expect).norm() < 1e-5);
 }
+
+/// The lifter node's cached path: snippets one frame apart (the reference's 0.1 s stride) lifted
+/// with one feature cache give exactly the volumes of lifting each snippet on its own, while
+/// the encoder runs on each frame once.
+#[test]
+fn cached_encoder_features_give_the_same_volumes() {
+    use egovox_evl::cpu::InputAblation;
+    use egovox_evl::feature_cache::FrameFeatureCache;
+    use egovox_evl::model::{EvlModel, ModelFiles};
+
+    let (scene_dir, _) = fixture();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let model = EvlModel::load(&ModelFiles {
+        config: root.join("crates/evl/configs/cpu.json"),
+        weights: root.join("models/evl-cpu.safetensors"),
+        backbone: None,
+    })
+    .expect("the shipped cpu model");
+    let scene = SceneData::open(scene_dir).expect("scene");
+    let options = SnippetOptions {
+        t_frames: 10,
+        streams: vec![Stream::Rgb, Stream::SlamLeft, Stream::SlamRight],
+        load_depth: false,
+        ..SnippetOptions::default()
+    };
+    let mut cache = FrameFeatureCache::new(20);
+    let ends = 9..16;
+    for end in ends.clone() {
+        let snippet = scene.snippet_with(end, &options).expect("snippet");
+        let grid = VoxelGrid::for_snippet(&snippet, &model.cfg().lifter).expect("grid");
+        let plain = model
+            .lift_volume(&snippet, &grid, InputAblation::default())
+            .expect("lift");
+        let cached = model
+            .lift_volume_cached(&snippet, &grid, InputAblation::default(), &mut cache)
+            .expect("cached lift");
+        let (a, b): (Vec<f32>, Vec<f32>) = (
+            plain.volume.flatten_all().unwrap().to_vec1().unwrap(),
+            cached.volume.flatten_all().unwrap().to_vec1().unwrap(),
+        );
+        assert_eq!(a.len(), b.len());
+        let same = a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits());
+        assert!(
+            same,
+            "snippet ending at frame {end}: max |d| {}",
+            max_abs_diff(&plain.volume, &cached.volume)
+        );
+        assert_eq!(max_abs_diff(&plain.counts, &cached.counts), 0.0, "counts");
+    }
+    // The cpu model encodes RGB only: 10 frames for the first snippet, then 1 new frame per
+    // snippet, the other 9 reused.
+    let n = ends.len() as u64;
+    assert_eq!(cache.misses, 10 + (n - 1));
+    assert_eq!(cache.hits, 9 * (n - 1));
+}

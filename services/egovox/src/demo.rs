@@ -370,8 +370,14 @@ async fn start_nodes(
             let ms = 1e3 * s.lift_s / s.volumes.max(1) as f64;
             anyhow::Ok((
                 format!(
-                    "lifter: {} frames, {} point messages, {} rejected; {} volumes, {ms:.0} ms each",
-                    s.frames, s.point_messages, s.rejected, s.volumes
+                    "lifter: {} frames, {} point messages, {} rejected; {} volumes, {ms:.0} ms each; \
+                     encoder ran on {} frames, {} reused",
+                    s.frames,
+                    s.point_messages,
+                    s.rejected,
+                    s.volumes,
+                    s.encoded_frames,
+                    s.reused_frames
                 ),
                 ModelCost::Lift {
                     ms,

@@ -14,6 +14,7 @@ use std::sync::Arc;
 use anyhow::Context;
 use egovox_bus::{Input, NodeContext};
 use egovox_evl::cpu::InputAblation;
+use egovox_evl::feature_cache::FrameFeatureCache;
 use egovox_evl::live::{SnippetWindow, WindowConfig, decode_frame, grid_spec};
 use egovox_evl::model::{EvlModel, ModelFiles};
 use egovox_evl::snippet::VoxelGrid;
@@ -73,6 +74,10 @@ pub struct LifterSummary {
     pub volumes: u64,
     /// Total encode + lift + masks time (s).
     pub lift_s: f64,
+    /// Frames the encoder ran on, and frames whose features came from the cache (encoded for
+    /// an earlier, overlapping snippet).
+    pub encoded_frames: u64,
+    pub reused_frames: u64,
 }
 
 enum In {
@@ -96,6 +101,11 @@ pub async fn run(ctx: NodeContext, cfg: LifterNodeConfig) -> anyhow::Result<Lift
         None => Arc::new(EvlModel::load(&files).context("loading the EVL model")?),
     };
     let streams = model.streams();
+    // Each frame is encoded once: overlapping snippets reuse its features (two snippets' worth
+    // per stream covers any stride).
+    let cache = std::sync::Arc::new(std::sync::Mutex::new(FrameFeatureCache::new(
+        2 * cfg.t_frames,
+    )));
     let mut window = SnippetWindow::new(WindowConfig::new(streams.clone(), cfg.t_frames))
         .context("snippet window")?;
     let publisher = ctx.publisher::<v1::Volume>(topics::LIFTED).await?;
@@ -199,9 +209,13 @@ pub async fn run(ctx: NodeContext, cfg: LifterNodeConfig) -> anyhow::Result<Lift
                 };
                 let m = model.clone();
                 let ablation = cfg.ablation;
+                let task_cache = cache.clone();
                 let lifted = tokio::task::spawn_blocking(move || {
                     let grid = VoxelGrid::for_snippet(&snippet, &m.cfg().lifter)?;
-                    let out = m.lift_volume(&snippet, &grid, ablation)?;
+                    let mut cache = task_cache
+                        .lock()
+                        .map_err(|_| anyhow::anyhow!("the feature cache lock is poisoned"))?;
+                    let out = m.lift_volume_cached(&snippet, &grid, ablation, &mut cache)?;
                     anyhow::Ok((snippet.times_ns, grid, out))
                 })
                 .await
@@ -216,6 +230,9 @@ pub async fn run(ctx: NodeContext, cfg: LifterNodeConfig) -> anyhow::Result<Lift
                 };
                 let t = out.times;
                 summary.lift_s += t.encode + t.lift + t.masks;
+                if let Ok(c) = cache.lock() {
+                    (summary.encoded_frames, summary.reused_frames) = (c.misses, c.hits);
+                }
                 let values: Vec<f32> = out.volume.flatten_all()?.to_vec1()?;
                 let channels = out.volume.dim(1)? as u32;
                 let spec = grid_spec(&grid)?;
