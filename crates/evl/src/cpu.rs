@@ -571,6 +571,10 @@ fn frame_samples(cam: &CameraTw, t_cam_world: &PoseTw, centres: &[Vector3<f64>])
     };
     for (i, pw) in centres.iter().enumerate() {
         let pc = t_cam_world.transform(pw);
+        // behind the camera: never valid, so not projected
+        if pc.z <= 0.0 {
+            continue;
+        }
         let uv = cam.project(&pc);
         if cam.is_valid(uv, pc.z) {
             s.valid[i] = 1.0;
@@ -579,6 +583,31 @@ fn frame_samples(cam: &CameraTw, t_cam_world: &PoseTw, centres: &[Vector3<f64>])
         }
     }
     s
+}
+
+/// The lifted features from voxel-major sums of the samples and of their squares (`N x C`
+/// each) and the sample counts: channel-major mean (`C x N`), then std when `with_std`, with
+/// the arithmetic of the tensor path in [`CpuEvl::lift`] (`1 / max(n, 1)`, `mean = sum * inv`,
+/// `var = relu(sum_sq * inv - mean^2)`, `std = sqrt(var + eps)`), element by element.
+fn mean_std_channel_major(sum: &[f32], sum_sq: &[f32], count: &[f32], with_std: bool) -> Vec<f32> {
+    let n = count.len();
+    let c = sum.len() / n.max(1);
+    let inv: Vec<f32> = count.iter().map(|&k| 1.0 / k.max(1.0)).collect();
+    let eps = STD_EPS as f32;
+    let mut out = vec![0f32; if with_std { 2 * c * n } else { c * n }];
+    out.par_chunks_mut(n).enumerate().for_each(|(k, plane)| {
+        let (ch, std) = (k % c, k >= c);
+        for (v, o) in plane.iter_mut().enumerate() {
+            let mean = sum[v * c + ch] * inv[v];
+            *o = if std {
+                let var = (sum_sq[v * c + ch] * inv[v] - mean * mean).max(0.0);
+                (var + eps).sqrt()
+            } else {
+                mean
+            };
+        }
+    });
+    out
 }
 
 /// Checks that `volume` is the `(1, channels, D, H, W)` input of a model's 3D half.
@@ -1159,13 +1188,17 @@ impl CpuEvl {
             }
         }
         if let Some((s1, s2)) = sums {
-            let c = s1.len() / nvox;
-            let channel_major =
-                |v: Vec<f32>| Tensor::from_vec(v, (nvox, c), &dev)?.t()?.contiguous();
-            sum1 = Some(channel_major(s1)?);
-            if self.cfg.aggregation == Aggregation::MeanStd {
-                sum2 = Some(channel_major(s2)?);
-            }
+            let agg = mean_std_channel_major(
+                &s1,
+                &s2,
+                &count,
+                self.cfg.aggregation == Aggregation::MeanStd,
+            );
+            let channels = agg.len() / nvox;
+            return Ok((
+                Tensor::from_vec(agg, (channels, nd, nh, nw), &dev)?,
+                Tensor::from_vec(count, (nd, nh, nw), &dev)?,
+            ));
         }
         let sum1 = sum1.ok_or_else(|| CpuEvlError::Input("no streams".into()))?;
         // Invalid samples are 0, so dividing by max(count, 1) is the masked mean.

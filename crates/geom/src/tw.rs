@@ -228,7 +228,8 @@ impl CameraTw {
         let guard = |x: f64| if x.abs() < EPS { EPS * sign_plus(x) } else { x };
         let a = guard(p.x / z);
         let b = guard(p.y / z);
-        let r = a.hypot(b);
+        // the reference's `torch.norm` (a square root of the sum; `hypot` is several times slower)
+        let r = (a * a + b * b).sqrt();
         let th = r.atan();
         let (ca, cb) = if r < EPS { (1.0, 1.0) } else { (a / r, b / r) };
         let th2 = th * th;
@@ -261,7 +262,7 @@ impl CameraTw {
             uv[0] >= 0.0 && uv[0] <= self.width - 1.0 && uv[1] >= 0.0 && uv[1] <= self.height - 1.0;
         let du = (uv[0] - self.c[0]) / self.valid_radius[0];
         let dv = (uv[1] - self.c[1]) / self.valid_radius[1];
-        in_image && du.hypot(dv) < 1.0 && z > 0.0
+        in_image && du * du + dv * dv < 1.0 && z > 0.0
     }
 }
 

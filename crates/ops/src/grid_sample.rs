@@ -41,11 +41,23 @@ fn clip(v: f32, size: usize) -> (f32, f32) {
     }
 }
 
+/// `v.floor()` without the library call for the clamped, non-negative coordinates (the
+/// truncation of a non-negative float is its floor; NaN and negatives take `floor`).
+#[inline]
+fn floor(v: f32) -> f32 {
+    if (0.0..8_388_608.0).contains(&v) {
+        v as u32 as f32
+    } else {
+        v.floor()
+    }
+}
+
+#[inline]
 fn taps(x: f32, y: f32, h: usize, w: usize) -> Taps {
     let (ix, gx) = clip(x, w);
     let (iy, gy) = clip(y, h);
-    let ix_nw = ix.floor();
-    let iy_nw = iy.floor();
+    let ix_nw = floor(ix);
+    let iy_nw = floor(iy);
     let ix_se = ix_nw + 1.0;
     let iy_se = iy_nw + 1.0;
     let nw = (ix_se - ix) * (iy_se - iy);
@@ -285,6 +297,31 @@ pub fn accumulate_frame_samples(
         )
         .into());
     }
+    // The channel loops specialised for the usual widths (the constant is propagated into the
+    // inlined body, so its loops unroll and vectorise); any other width runs the same code.
+    match c {
+        8 => accumulate_chunks(feat_hwc, [t, 8, h, w], n, coords, valid, sum, sum_sq),
+        16 => accumulate_chunks(feat_hwc, [t, 16, h, w], n, coords, valid, sum, sum_sq),
+        32 => accumulate_chunks(feat_hwc, [t, 32, h, w], n, coords, valid, sum, sum_sq),
+        64 => accumulate_chunks(feat_hwc, [t, 64, h, w], n, coords, valid, sum, sum_sq),
+        _ => accumulate_chunks(feat_hwc, [t, c, h, w], n, coords, valid, sum, sum_sq),
+    }
+    Ok(())
+}
+
+/// The body of [`accumulate_frame_samples`] once its arguments are checked: chunks of points in
+/// parallel, each over every frame.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn accumulate_chunks(
+    feat_hwc: &[f32],
+    [t, c, h, w]: [usize; 4],
+    n: usize,
+    coords: &[f32],
+    valid: &[f32],
+    sum: &mut [f32],
+    sum_sq: &mut [f32],
+) {
     const CHUNK: usize = 256;
     sum.par_chunks_mut(CHUNK * c)
         .zip(sum_sq.par_chunks_mut(CHUNK * c))
@@ -294,7 +331,11 @@ pub fn accumulate_frame_samples(
             let mut v = vec![0f32; c];
             for f in 0..t {
                 let frame = &feat_hwc[f * h * w * c..(f + 1) * h * w * c];
-                for (j, (a1, a2)) in s1.chunks_mut(c).zip(s2.chunks_mut(c)).enumerate() {
+                for (j, (a1, a2)) in s1
+                    .chunks_exact_mut(c)
+                    .zip(s2.chunks_exact_mut(c))
+                    .enumerate()
+                {
                     let i = f * n + first + j;
                     if valid[i] == 0.0 {
                         continue;
@@ -316,7 +357,6 @@ pub fn accumulate_frame_samples(
                 }
             }
         });
-    Ok(())
 }
 
 #[cfg(test)]
