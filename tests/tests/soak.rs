@@ -1,5 +1,6 @@
 //! A bounded soak: `egovox soak` loops the demo recording through the whole pipeline (replayer,
-//! lifter, detector, occupancy, tracker, fuser, recorder, evaluator) for six minutes in
+//! lifter, detector with the occupancy head on its 3D net pass, tracker, fuser, recorder,
+//! evaluator) for six minutes in
 //! lockstep. After the warm-up the live heap the process keeps grows less than 5 % (its RSS less
 //! than 15 %), and no message is lost: every node that subscribes to a topic received
 //! everything published on it, and no queue dropped anything. The report (JSON and PNG) is checked for what a reader relies on. It runs
@@ -130,7 +131,6 @@ async fn six_minutes_in_lockstep_without_growth_or_loss() {
     for stage in [
         "lifter",
         "detector",
-        "occupancy",
         "tracker",
         "fuser",
         "recorder",
@@ -146,7 +146,8 @@ async fn six_minutes_in_lockstep_without_growth_or_loss() {
         assert_eq!(s["rejected"], 0, "{stage}: {}", context());
         assert!(s["p99_ms"].as_f64().unwrap() >= s["p50_ms"].as_f64().unwrap());
     }
-    // The detector and the occupancy node got every volume the lifter lifted, across the loops.
+    // The detector got every volume the lifter lifted, across the loops, and the fuser every
+    // occupancy volume the detector computed from them.
     let lifted = report["stages"]["lifter"]["topics"]["lifted"]["published"]
         .as_u64()
         .unwrap_or_else(|| panic!("the lifter published no volumes: {}", context()));
@@ -155,14 +156,20 @@ async fn six_minutes_in_lockstep_without_growth_or_loss() {
         "{lifted} volumes in six minutes: {}",
         context()
     );
-    for stage in ["detector", "occupancy"] {
-        assert_eq!(
-            report["stages"][stage]["topics"]["lifted"]["received"],
-            lifted,
-            "{stage}: {}",
-            context()
-        );
-    }
+    assert_eq!(
+        report["stages"]["detector"]["topics"]["lifted"]["received"],
+        lifted,
+        "{}",
+        context()
+    );
+    let occupancy = &report["stages"]["detector"]["topics"]["pred/occupancy"]["published"];
+    assert_eq!(occupancy.as_u64(), Some(lifted), "{}", context());
+    assert_eq!(
+        &report["stages"]["fuser"]["topics"]["pred/occupancy"]["received"],
+        occupancy,
+        "{}",
+        context()
+    );
     assert!(
         report["evaluation"]["detection"]["snippet"]["map"]
             .as_f64()
@@ -179,7 +186,7 @@ async fn six_minutes_in_lockstep_without_growth_or_loss() {
     assert_eq!((width, height), (900, 4 * 360));
     // The summary names every stage.
     let stdout = soak.stdout();
-    for stage in ["lifter", "detector", "occupancy", "tracker", "fuser"] {
+    for stage in ["lifter", "detector", "tracker", "fuser"] {
         assert!(stdout.contains(stage), "{}", context());
     }
     // The soak's own summary (memory, CPU, per-stage table), for `--no-capture` runs.

@@ -32,8 +32,8 @@ pub use detection::{
 pub use error::MetricsError;
 pub use io::{BoxRecord, PairedGroups, Taxonomy, pair_by_time, read_obb_boxes, read_ply_mesh};
 pub use report::{
-    ClassSummary, DetectionReport, DetectionSummary, Report, Runtime, SnippetGroundTruth,
-    surface_json, surface_table,
+    ClassSummary, DetectionReport, DetectionSummary, LatencySummary, Report, Runtime,
+    SnippetGroundTruth, surface_json, surface_table,
 };
 pub use surface::{
     DEFAULT_SURFACE_SAMPLES, SurfaceDistance, SurfaceEvalConfig, SurfaceEvaluation, SurfaceMetrics,

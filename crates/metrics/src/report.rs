@@ -196,9 +196,18 @@ pub struct Runtime {
     /// Detector time per snippet (3D net, box heads, decoding), ms.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub detect_ms_per_snippet: Option<f64>,
-    /// Occupancy node time per snippet, ms.
+    /// Occupancy node time per snippet, ms (absent when the detector computes the occupancy
+    /// from its own 3D net pass).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub occupancy_ms_per_snippet: Option<f64>,
+    /// Frames and point messages the lifter dropped because it fell behind (realtime).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lifter_dropped: Option<u64>,
+    /// Snippet latency, ms: from the replayer's publication of a snippet's newest RGB frame to
+    /// the snippet's boxes on `pred/obbs`, as one process sees both; p50, p99 and max over the
+    /// snippets of the run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub snippet_latency_ms: Option<LatencySummary>,
     /// Wall-clock time of the run, s.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub wall_s: Option<f64>,
@@ -214,6 +223,19 @@ pub struct Runtime {
     /// The replay rate (0: as fast as the graph allows).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub rate: Option<f64>,
+}
+
+/// Percentiles of a latency, ms.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct LatencySummary {
+    /// Median.
+    pub p50: f64,
+    /// 99th percentile (nearest rank).
+    pub p99: f64,
+    /// Largest value.
+    pub max: f64,
+    /// How many values.
+    pub count: u64,
 }
 
 /// The evaluation of a run, as `report.json` holds it.

@@ -6,6 +6,10 @@
 //! snippet (stamp = the snippet's last RGB frame, window = its time span, class distribution per
 //! box for the tracker). A volume of the wrong shape or with non-finite values is rejected and
 //! counted. It relays the clock it follows so the tracker stays in lockstep. No math here.
+//!
+//! With `occupancy` set the node also runs the occupancy head on the same 3D net output and
+//! publishes `pred/occupancy` as the occupancy node would: one trunk for both heads, for graphs
+//! that run both in one process (the occupancy node stays for graphs that split them).
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -17,7 +21,7 @@ use egovox_evl::cpu::HeadSet;
 use egovox_evl::live::{voxel_grid, world_boxes};
 use egovox_evl::model::{EvlModel, ModelFiles};
 use egovox_geom::VoxelGridSpec;
-use egovox_proto::volume::decode_volume_f32;
+use egovox_proto::volume::{decode_volume_f32, encode_volume_f32};
 use egovox_proto::{taxonomy, topics, v1};
 
 /// Detector node options (one to one with `egovox node detector` flags).
@@ -32,6 +36,9 @@ pub struct DetectorNodeConfig {
     pub preloaded: Option<Arc<EvlModel>>,
     /// Detection threshold on the NMS'd centerness (None: the model config's).
     pub det_thresh: Option<f32>,
+    /// Also publish the occupancy head's output on `pred/occupancy` (the 3D net runs once for
+    /// both).
+    pub occupancy: bool,
     /// The node whose relayed clock paces this one (the lifter).
     pub upstream: Option<String>,
     /// Return at the end of the replayed stream.
@@ -55,6 +62,7 @@ impl DetectorNodeConfig {
             backbone_weights: None,
             preloaded: None,
             det_thresh: None,
+            occupancy: false,
             upstream: Some("lifter".into()),
             stop_on_eos: false,
         }
@@ -67,6 +75,8 @@ pub struct DetectorSummary {
     pub volumes: u64,
     pub rejected: u64,
     pub boxes: u64,
+    /// Occupancy volumes published (with `occupancy`).
+    pub occupancy_volumes: u64,
     /// 3D net + heads + decoding time (s).
     pub compute_s: f64,
     /// `(stamp, boxes)` of every published snippet.
@@ -97,6 +107,17 @@ pub fn volume_input(
     Ok((t, grid))
 }
 
+/// The `pred/occupancy` message of a lifted volume: the occupancy head's probabilities (`D*H*W`,
+/// one channel) on the volume's grid and time window, zstd-compressed.
+pub fn occupancy_volume(vol: &v1::Volume, probs: &[f32]) -> anyhow::Result<v1::Volume> {
+    let header = vol.header.clone().unwrap_or_default();
+    let grid = vol.grid.unwrap_or_default();
+    let mut out = encode_volume_f32(header, grid, 1, probs, "occupancy", true)?;
+    out.window_start_ns = vol.window_start_ns;
+    out.window_end_ns = vol.window_end_ns;
+    Ok(out)
+}
+
 /// Runs the detector until shutdown (or the end of the stream with `stop_on_eos`).
 pub async fn run(ctx: NodeContext, cfg: DetectorNodeConfig) -> anyhow::Result<DetectorSummary> {
     let model = match &cfg.preloaded {
@@ -105,6 +126,14 @@ pub async fn run(ctx: NodeContext, cfg: DetectorNodeConfig) -> anyhow::Result<De
     };
     let det_thresh = cfg.det_thresh;
     let publisher = ctx.publisher::<v1::Boxes>(topics::PRED_OBBS).await?;
+    let occupancy = match cfg.occupancy {
+        true => Some(ctx.publisher::<v1::Volume>(topics::PRED_OCCUPANCY).await?),
+        false => None,
+    };
+    let heads_wanted = match cfg.occupancy {
+        true => HeadSet::All,
+        false => HeadSet::Detection,
+    };
     let mut inbox = ctx
         .inbox_following::<v1::Volume>(cfg.upstream.as_deref())
         .await?;
@@ -131,14 +160,18 @@ pub async fn run(ctx: NodeContext, cfg: DetectorNodeConfig) -> anyhow::Result<De
         let m = model.clone();
         let t0 = std::time::Instant::now();
         let result = tokio::task::spawn_blocking(move || {
-            let (heads, _, _) = m.forward_volume(&input, HeadSet::Detection)?;
+            let (heads, _, _) = m.forward_volume(&input, heads_wanted)?;
             let (_, dets) = m.decode_at(&heads, det_thresh)?;
-            anyhow::Ok(dets)
+            let occ = match heads_wanted {
+                HeadSet::All => Some(heads.occ_pr.flatten_all()?.to_vec1::<f32>()?),
+                _ => None,
+            };
+            anyhow::Ok((dets, occ))
         })
         .await
         .context("detection task")?;
         summary.compute_s += t0.elapsed().as_secs_f64();
-        let dets = match result {
+        let (dets, occ) = match result {
             Ok(d) => d,
             Err(e) => {
                 summary.rejected += 1;
@@ -168,6 +201,14 @@ pub async fn run(ctx: NodeContext, cfg: DetectorNodeConfig) -> anyhow::Result<De
             .as_ref()
             .map(|h| h.stamp_ns)
             .unwrap_or(vol.window_end_ns);
+        let occ_msg = match occ.map(|probs| occupancy_volume(&vol, &probs)) {
+            Some(Ok(m)) => Some(m),
+            Some(Err(e)) => {
+                ctx.reject(topics::LIFTED, &format!("occupancy volume: {e:#}"));
+                None
+            }
+            None => None,
+        };
         summary.volumes += 1;
         summary.boxes += boxes.len() as u64;
         summary.per_snippet.push((stamp, boxes.len()));
@@ -194,9 +235,12 @@ pub async fn run(ctx: NodeContext, cfg: DetectorNodeConfig) -> anyhow::Result<De
             frame_id: "world".into(),
             grid: vol.grid,
         };
-        publisher
-            .put(&msg, received.log_time_ns.unwrap_or(stamp.max(0) as u64))
-            .await?;
+        let log_time = received.log_time_ns.unwrap_or(stamp.max(0) as u64);
+        if let (Some(p), Some(occ)) = (&occupancy, occ_msg) {
+            p.put(&occ, log_time).await?;
+            summary.occupancy_volumes += 1;
+        }
+        publisher.put(&msg, log_time).await?;
     }
     // the end of stream goes on to the nodes that follow this one after the final outputs
     inbox.finish().await;

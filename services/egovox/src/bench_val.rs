@@ -360,11 +360,11 @@ fn markdown(
         ),
         (
             |r| r.runtime.detect_ms_per_snippet,
-            "detector: 3D net + box heads + decoding",
+            "detector: 3D net + the four heads + decoding (the occupancy from the same pass)",
         ),
         (
             |r| r.runtime.occupancy_ms_per_snippet,
-            "occupancy: 3D net + occupancy head",
+            "occupancy node: 3D net + occupancy head (`--occupancy-node` only)",
         ),
     ];
     for (get, label) in stages {

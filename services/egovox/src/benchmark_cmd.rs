@@ -579,6 +579,7 @@ async fn run_sequence(
         } else {
             SurfaceArg::Occupancy
         },
+        occupancy_node: false,
         surface_distance: args.surface_distance,
         no_model: variant.no_model,
         model: args.model.clone(),

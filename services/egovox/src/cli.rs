@@ -230,6 +230,9 @@ pub struct DetectorArgs {
     /// Detection threshold (default: the model config's).
     #[arg(long)]
     pub det_thresh: Option<f32>,
+    /// Also publish pred/occupancy from the same 3D net pass (instead of an occupancy node).
+    #[arg(long)]
+    pub occupancy: bool,
     /// Node whose relayed clock paces this one.
     #[arg(long, default_value = "lifter")]
     pub follow: String,
@@ -564,6 +567,11 @@ pub struct PipelineArgs {
     /// (TSDF), or nothing.
     #[arg(long, value_enum, default_value = "occupancy")]
     pub surface: SurfaceArg,
+    /// Run the occupancy head in its own node, with its own pass of the 3D net (as in a graph of
+    /// separate processes). By default the detector runs the 3D net once for both heads and
+    /// publishes pred/occupancy itself.
+    #[arg(long)]
+    pub occupancy_node: bool,
     /// Sample-to-mesh distance of the surface metrics: `exact` or `efm3d` (efm3d eval.py's
     /// approximation, for tables beside efm3d's own).
     #[arg(long, default_value = "exact")]

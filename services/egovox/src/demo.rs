@@ -1,7 +1,9 @@
 //! `egovox run` and `egovox demo`: the pipeline's nodes in one process on one zenoh session.
 //!
-//! The graph: replayer -> lifter -> detector -> tracker, lifter -> occupancy -> fuser (or the
-//! fuser on the recording's GT depth), and the recorder on the data topics. In lockstep each
+//! The graph: replayer -> lifter -> detector -> tracker, detector -> fuser on the occupancy the
+//! detector computes from the same 3D net pass (with `--occupancy-node`: lifter -> occupancy ->
+//! fuser, the 3D net run a second time; or the fuser on the recording's GT depth), and the
+//! recorder on the data topics. In lockstep each
 //! node follows the clock its upstream relays, and the replayer is paced by the recorder, the
 //! tracker and the fuser (the ends of the chains). `demo` adds a live progress line (replay
 //! position, snippets, boxes of the last snippet, tracked boxes) and a final summary; with
@@ -85,7 +87,7 @@ type ModelNodeReport = (String, ModelCost);
 
 /// What a model node spent, per snippet, as the report's runtime section holds it.
 enum ModelCost {
-    Lift { ms: f64, volumes: u64 },
+    Lift { ms: f64, volumes: u64, dropped: u64 },
     Detect { ms: f64 },
     Occupancy { ms: f64 },
 }
@@ -93,9 +95,14 @@ enum ModelCost {
 impl ModelCost {
     fn add_to(self, r: &mut Runtime) {
         match self {
-            Self::Lift { ms, volumes } => {
+            Self::Lift {
+                ms,
+                volumes,
+                dropped,
+            } => {
                 r.lift_ms_per_snippet = Some(ms);
                 r.lifted_snippets = Some(volumes);
+                r.lifter_dropped = Some(dropped);
             }
             Self::Detect { ms } => r.detect_ms_per_snippet = Some(ms),
             Self::Occupancy { ms } => r.occupancy_ms_per_snippet = Some(ms),
@@ -243,7 +250,8 @@ pub async fn run_graph(args: PipelineArgs, mut opts: GraphOptions) -> anyhow::Re
             path.display()
         );
     }
-    let report = run_report(&args, wall, &replay, done.runtime, &done.eval);
+    let mut report = run_report(&args, wall, &replay, done.runtime, &done.eval);
+    report.runtime.snippet_latency_ms = live.latency();
     let files = report
         .write(
             &out_dir,
@@ -355,6 +363,8 @@ async fn start_nodes(
     let mut all = Vec::new();
     let mut model_nodes = Vec::new();
     let mut tracker = None;
+    // One 3D net pass for the boxes and the surface unless the occupancy node is asked for.
+    let shared_trunk = args.surface == SurfaceArg::Occupancy && !args.occupancy_node;
     if model.is_some() {
         let ctx = node("lifter").await?;
         let mut cfg = egovox_lifter::LifterNodeConfig::new(model_config.clone(), weights.clone());
@@ -370,11 +380,12 @@ async fn start_nodes(
             let ms = 1e3 * s.lift_s / s.volumes.max(1) as f64;
             anyhow::Ok((
                 format!(
-                    "lifter: {} frames, {} point messages, {} rejected; {} volumes, {ms:.0} ms each; \
-                     encoder ran on {} frames, {} reused",
+                    "lifter: {} frames, {} point messages, {} rejected, {} dropped; {} volumes, \
+                     {ms:.0} ms each; encoder ran on {} frames, {} reused",
                     s.frames,
                     s.point_messages,
                     s.rejected,
+                    s.dropped,
                     s.volumes,
                     s.encoded_frames,
                     s.reused_frames
@@ -382,6 +393,7 @@ async fn start_nodes(
                 ModelCost::Lift {
                     ms,
                     volumes: s.volumes,
+                    dropped: s.dropped,
                 },
             ))
         }));
@@ -389,13 +401,21 @@ async fn start_nodes(
         let mut cfg =
             egovox_detector::DetectorNodeConfig::new(model_config.clone(), weights.clone());
         cfg.preloaded = model.clone();
+        cfg.occupancy = shared_trunk;
         cfg.stop_on_eos = true;
         model_nodes.push(tokio::spawn(async move {
             let s = egovox_detector::run(ctx, cfg).await?;
             let ms = 1e3 * s.compute_s / s.volumes.max(1) as f64;
+            let occupancy = match shared_trunk {
+                true => format!(
+                    " (and {} occupancy volumes from the same 3D net pass)",
+                    s.occupancy_volumes
+                ),
+                false => String::new(),
+            };
             anyhow::Ok((
                 format!(
-                    "detector: {} snippets, {} boxes, {} rejected; {ms:.0} ms each",
+                    "detector: {} snippets, {} boxes, {} rejected; {ms:.0} ms each{occupancy}",
                     s.volumes, s.boxes, s.rejected
                 ),
                 ModelCost::Detect { ms },
@@ -413,6 +433,17 @@ async fn start_nodes(
         all.extend(["lifter".to_string(), "detector".to_string()]);
     }
     let fuser = match args.surface {
+        SurfaceArg::Occupancy if shared_trunk => {
+            let ctx = node("fuser").await?;
+            let cfg = egovox_fuser::FuserConfig {
+                source: egovox_fuser::SurfaceSource::Occupancy,
+                stop_on_eos: true,
+                upstream: Some("detector".into()),
+                ..Default::default()
+            };
+            sinks.push("fuser".to_string());
+            Some(tokio::spawn(egovox_fuser::run(ctx, cfg)))
+        }
         SurfaceArg::Occupancy => {
             let ctx = node("occupancy").await?;
             let mut cfg =
@@ -623,11 +654,12 @@ fn print_run(
     );
     say!(
         quiet,
-        "  pace {:?}, rate {}, wall {:.2} s for {:.2} s of recording",
+        "  pace {:?}, rate {}, wall {:.2} s for {:.2} s of recording (real-time factor {:.2})",
         args.pace,
         args.rate,
         wall,
-        replay.recording_s
+        replay.recording_s,
+        replay.recording_s / wall.max(1e-9)
     );
     say!(
         quiet,
@@ -689,6 +721,17 @@ fn print_live_counts(quiet: bool, live: &LiveCounts) {
     if !per_snippet.is_empty() {
         let shown: Vec<String> = per_snippet.iter().map(|n| n.to_string()).collect();
         say!(quiet, "  detections per snippet: {}", shown.join(" "));
+    }
+    if let Some(l) = live.latency() {
+        say!(
+            quiet,
+            "  snippet latency (newest frame replayed -> boxes on {}): p50 {:.0} ms, p99 {:.0} ms, max {:.0} ms over {} snippets",
+            topics::PRED_OBBS,
+            l.p50,
+            l.p99,
+            l.max,
+            l.count
+        );
     }
     let malformed = live.decode_errors();
     if malformed > 0 {
@@ -770,6 +813,28 @@ struct LiveState {
     /// Boxes of every `pred/obbs` message so far.
     per_snippet: Vec<usize>,
     tracked: usize,
+    /// When each recent RGB frame arrived, by its stamp (a snippet's boxes carry the stamp of
+    /// its newest RGB frame).
+    rgb_arrivals: std::collections::BTreeMap<i64, Instant>,
+    /// Snippet latencies so far, ms.
+    latencies_ms: Vec<f64>,
+}
+
+/// RGB arrivals older than this behind the newest snippet are forgotten (a snippet whose frame
+/// is older was dropped or never comes).
+const ARRIVALS_KEPT_NS: i64 = 30_000_000_000;
+
+impl LiveState {
+    /// A snippet's boxes arrived: its latency from its newest frame's arrival.
+    fn snippet_arrived(&mut self, stamp_ns: i64, at: Instant) {
+        if let Some(t0) = self.rgb_arrivals.remove(&stamp_ns) {
+            self.latencies_ms
+                .push(at.saturating_duration_since(t0).as_secs_f64() * 1e3);
+        }
+        self.rgb_arrivals = self
+            .rgb_arrivals
+            .split_off(&stamp_ns.saturating_sub(ARRIVALS_KEPT_NS));
+    }
 }
 
 struct LiveCounts {
@@ -787,17 +852,34 @@ impl LiveCounts {
             let st = state.clone();
             let sub = bus
                 .watch(topic, stats.clone(), move |_topic, m: v1::Boxes| {
+                    let at = Instant::now();
                     let mut s = st.lock().unwrap_or_else(|e| e.into_inner());
                     if tracked {
                         s.tracked = m.boxes.len();
                     } else {
                         s.per_snippet.push(m.boxes.len());
+                        if let Some(h) = &m.header {
+                            s.snippet_arrived(h.stamp_ns, at);
+                        }
                     }
                 })
                 .await
                 .with_context(|| format!("subscribing to {topic}"))?;
             subs.push(sub);
         }
+        let rgb = topics::camera_frame_topic("rgb");
+        let st = state.clone();
+        let sub = bus
+            .watch(&rgb, stats.clone(), move |_topic, m: v1::CameraFrame| {
+                let at = Instant::now();
+                if let Some(h) = &m.header {
+                    let mut s = st.lock().unwrap_or_else(|e| e.into_inner());
+                    s.rgb_arrivals.insert(h.stamp_ns, at);
+                }
+            })
+            .await
+            .with_context(|| format!("subscribing to {rgb}"))?;
+        subs.push(sub);
         Ok(Self {
             state,
             stats,
@@ -807,7 +889,12 @@ impl LiveCounts {
 
     /// Messages on the watched topics that did not decode as boxes.
     fn decode_errors(&self) -> u64 {
-        self.stats.topics().values().map(|c| c.decode_errors).sum()
+        self.stats
+            .topics()
+            .iter()
+            .filter(|(t, _)| t.ends_with(topics::PRED_OBBS) || t.ends_with(topics::SCENE_OBBS))
+            .map(|(_, c)| c.decode_errors)
+            .sum()
     }
 
     fn line(&self) -> String {
@@ -820,6 +907,26 @@ impl LiveCounts {
             ),
             None => String::new(),
         }
+    }
+
+    /// Snippet latency percentiles (None before any snippet).
+    fn latency(&self) -> Option<egovox_metrics::LatencySummary> {
+        let mut v = self
+            .state
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .latencies_ms
+            .clone();
+        if v.is_empty() {
+            return None;
+        }
+        let [p50, p99, max] = egovox_metrics::stats::p50_p99_max(&mut v);
+        Some(egovox_metrics::LatencySummary {
+            p50,
+            p99,
+            max,
+            count: v.len() as u64,
+        })
     }
 
     fn per_snippet(&self) -> Vec<usize> {

@@ -184,6 +184,7 @@ pub async fn run(args: InferArgs) -> anyhow::Result<()> {
         rate: args.rate,
         no_record: false,
         surface: args.surface,
+        occupancy_node: false,
         surface_distance: args.surface_distance,
         no_model: false,
         model: args.model,

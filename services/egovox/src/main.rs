@@ -258,15 +258,17 @@ async fn run_node(node: NodeCommand) -> anyhow::Result<()> {
             );
             cfg.backbone_weights = a.model.backbone_weights.clone();
             cfg.det_thresh = a.det_thresh;
+            cfg.occupancy = a.occupancy;
             cfg.upstream = Some(a.follow.clone());
             cfg.stop_on_eos = a.stop_on_eos;
             let s = egovox_detector::run(ctx, cfg)
                 .await
                 .context("detector failed")?;
             eprintln!(
-                "detector: {} snippets, {} boxes, {} rejected ({:.0} ms each)",
+                "detector: {} snippets, {} boxes, {} occupancy volumes, {} rejected ({:.0} ms each)",
                 s.volumes,
                 s.boxes,
+                s.occupancy_volumes,
                 s.rejected,
                 1e3 * s.compute_s / s.volumes.max(1) as f64
             );

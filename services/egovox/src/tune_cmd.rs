@@ -261,6 +261,7 @@ async fn record_run(args: &TuneTrackerArgs, scene: &Path, stride: f64) -> anyhow
             rate: 0.0,
             no_record: false,
             surface: SurfaceArg::None,
+            occupancy_node: false,
             surface_distance: Default::default(),
             no_model: false,
             model: args.model.clone(),

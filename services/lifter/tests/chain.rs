@@ -131,3 +131,117 @@ async fn lockstep_chain_lifts_detects_tracks_and_fuses_every_snippet() {
     }
     assert_eq!(n, 5);
 }
+
+/// What one lockstep run of replayer -> lifter -> detector (+ occupancy) published: the boxes
+/// and the occupancy volumes, in order.
+async fn boxes_and_occupancy(
+    mcap: &Path,
+    config: &Path,
+    weights: &Path,
+    one_trunk: bool,
+) -> (Vec<v1::Boxes>, Vec<v1::Volume>) {
+    let h = Harness::new().await.unwrap();
+    let mut preds = h.capture::<v1::Boxes>(topics::PRED_OBBS).await.unwrap();
+    let mut occs = h
+        .capture::<v1::Volume>(topics::PRED_OCCUPANCY)
+        .await
+        .unwrap();
+    let (config, weights) = (config.to_path_buf(), weights.to_path_buf());
+    let mut lcfg = egovox_lifter::LifterNodeConfig::new(config.clone(), weights.clone());
+    lcfg.stop_on_eos = true;
+    let lifter = tokio::spawn(egovox_lifter::run(ctx(&h, "lifter").await, lcfg));
+    let mut dcfg = egovox_detector::DetectorNodeConfig::new(config.clone(), weights.clone());
+    dcfg.stop_on_eos = true;
+    dcfg.occupancy = one_trunk;
+    let detector = tokio::spawn(egovox_detector::run(ctx(&h, "detector").await, dcfg));
+    let mut names = vec!["lifter".to_string(), "detector".to_string()];
+    let occupancy = if one_trunk {
+        None
+    } else {
+        let mut ocfg = egovox_occupancy::OccupancyNodeConfig::new(config, weights);
+        ocfg.stop_on_eos = true;
+        names.push("occupancy".into());
+        Some(tokio::spawn(egovox_occupancy::run(
+            ctx(&h, "occupancy").await,
+            ocfg,
+        )))
+    };
+    h.bus()
+        .wait_for_nodes(&names, Duration::from_secs(30))
+        .await
+        .unwrap();
+    let rcfg = egovox_replayer::ReplayerConfig {
+        recording: mcap.to_path_buf(),
+        rate: 0.0,
+        pace: Pace::Lockstep,
+        wait_for: names[1..].to_vec(),
+        ..Default::default()
+    };
+    egovox_replayer::run(ctx(&h, "replayer").await, rcfg)
+        .await
+        .unwrap();
+    lifter.await.unwrap().unwrap();
+    let d = detector.await.unwrap().unwrap();
+    assert_eq!(d.occupancy_volumes, if one_trunk { d.volumes } else { 0 });
+    if let Some(o) = occupancy {
+        o.await.unwrap().unwrap();
+    }
+    let mut boxes = Vec::new();
+    while let Some((_, _, m)) = preds.next(Duration::from_millis(300)).await {
+        boxes.push(m.unwrap());
+    }
+    let mut volumes = Vec::new();
+    while let Some((_, _, m)) = occs.next(Duration::from_millis(300)).await {
+        volumes.push(m.unwrap());
+    }
+    (boxes, volumes)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn one_trunk_for_both_heads_gives_the_two_nodes_results() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (config, weights) = tiny_model(tmp.path());
+    let mcap = recording(tmp.path());
+    let (boxes2, occ2) = boxes_and_occupancy(&mcap, &config, &weights, false).await;
+    let (boxes1, occ1) = boxes_and_occupancy(&mcap, &config, &weights, true).await;
+    assert_eq!(boxes1.len(), 5);
+    assert_eq!((boxes2.len(), occ1.len(), occ2.len()), (5, 5, 5));
+    // The fused first layer of the heads sums in another order than the separate ones: the
+    // values agree to float rounding, the boxes one for one.
+    let close = |a: f32, b: f32| (a - b).abs() <= 1e-4 * (1.0 + a.abs().max(b.abs()));
+    for (a, b) in boxes1.iter().zip(&boxes2) {
+        assert_eq!(a.header, b.header);
+        assert_eq!(a.grid, b.grid);
+        assert_eq!(a.boxes.len(), b.boxes.len());
+        for (x, y) in a.boxes.iter().zip(&b.boxes) {
+            assert_eq!(x.class_id, y.class_id);
+            assert!(
+                close(x.probability, y.probability),
+                "{} {}",
+                x.probability,
+                y.probability
+            );
+            let (ox, oy) = (x.to_obb().unwrap(), y.to_obb().unwrap());
+            let d = (ox.t_world_object.translation.vector - oy.t_world_object.translation.vector)
+                .norm();
+            assert!(d < 1e-4, "box centres {d} m apart");
+        }
+    }
+    for (a, b) in occ1.iter().zip(&occ2) {
+        assert_eq!(
+            (&a.header, &a.grid, a.window_start_ns, a.window_end_ns),
+            (&b.header, &b.grid, b.window_start_ns, b.window_end_ns)
+        );
+        let (va, vb) = (
+            egovox_proto::volume::decode_volume_f32(a).unwrap(),
+            egovox_proto::volume::decode_volume_f32(b).unwrap(),
+        );
+        assert_eq!(va.len(), vb.len());
+        let worst = va
+            .iter()
+            .zip(&vb)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0f32, f32::max);
+        assert!(worst < 1e-5, "occupancy differs by {worst}");
+    }
+}

@@ -10,10 +10,9 @@ use std::sync::Arc;
 
 use anyhow::Context;
 use egovox_bus::{Input, NodeContext};
-use egovox_detector::volume_input;
+use egovox_detector::{occupancy_volume, volume_input};
 use egovox_evl::cpu::HeadSet;
 use egovox_evl::model::{EvlModel, ModelFiles};
-use egovox_proto::volume::encode_volume_f32;
 use egovox_proto::{topics, v1};
 
 /// Occupancy node options (one to one with `egovox node occupancy` flags).
@@ -110,12 +109,8 @@ pub async fn run(ctx: NodeContext, cfg: OccupancyNodeConfig) -> anyhow::Result<O
                 continue;
             }
         };
-        let header = vol.header.clone().unwrap_or_default();
-        let stamp = header.stamp_ns;
-        let grid = vol.grid.unwrap_or_default();
-        let mut out = encode_volume_f32(header, grid, 1, &values, "occupancy", true)?;
-        out.window_start_ns = vol.window_start_ns;
-        out.window_end_ns = vol.window_end_ns;
+        let stamp = vol.header.as_ref().map(|h| h.stamp_ns).unwrap_or_default();
+        let out = occupancy_volume(&vol, &values)?;
         publisher
             .put(&out, received.log_time_ns.unwrap_or(stamp.max(0) as u64))
             .await?;
