@@ -527,15 +527,22 @@ fn peak_rss_mb() -> Option<f64> {
 }
 
 fn main() -> Result<()> {
+    // As the egovox binary does: candle's elementwise ops run on the calling thread instead of
+    // candle's spinning pool (services/egovox/src/main.rs says why). A value set is kept.
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        // SAFETY: the first thing main does, before any other thread exists.
+        unsafe { std::env::set_var("CANDLE_NUM_THREADS", "1") };
+    }
     let opts = parse_opts()?;
     let started = Instant::now();
     let load_start = egovox_metrics::host::load_average();
     let snippet = rgb_snippet()?;
     println!(
-        "EVL per-stage benchmark: {} rayon threads, {} CPUs, load average {load_start} at start; \
-         median of N runs after 1 warm-up (cpu N={}, lite N={}, release N={})",
+        "EVL per-stage benchmark: {} rayon threads, {} CPUs, CANDLE_NUM_THREADS={}, load average \
+         {load_start} at start; median of N runs after 1 warm-up (cpu N={}, lite N={}, release N={})",
         rayon::current_num_threads(),
         std::thread::available_parallelism().map_or(1, |n| n.get()),
+        std::env::var("CANDLE_NUM_THREADS").unwrap_or_default(),
         opts.cpu_reps,
         opts.lite_reps,
         opts.release_reps.unwrap_or(1)

@@ -30,8 +30,22 @@ use cli::{Cli, Command, ControlOp, FuserSourceArg, NodeCommand};
 #[global_allocator]
 static ALLOCATOR: heap::Counting = heap::Counting;
 
+/// candle runs large elementwise ops on a thread pool of its own whose idle workers spin before
+/// they park; beside the nodes' own parallel work (the crate's kernels on rayon) that spinning
+/// takes the cores the compute needs: `egovox demo --pace lockstep --stride 0.1` ran at a
+/// real-time factor of 1.20 with the pool and 1.40 without it (docs/BENCHMARKS.md). With
+/// `CANDLE_NUM_THREADS=1` the pool has no workers and those ops run on the calling thread. A
+/// value set in the environment is kept.
+fn inline_candle_elementwise() {
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        // SAFETY: the first thing main does, before any other thread exists.
+        unsafe { std::env::set_var("CANDLE_NUM_THREADS", "1") };
+    }
+}
+
 fn main() -> std::process::ExitCode {
     heap::limit_arenas();
+    inline_candle_elementwise();
     let cli = Cli::parse();
     init_tracing(cli.verbose);
     let runtime = match tokio::runtime::Builder::new_multi_thread()

@@ -78,7 +78,8 @@ pub struct LifterSummary {
     /// an earlier, overlapping snippet).
     pub encoded_frames: u64,
     pub reused_frames: u64,
-    /// Frames and point messages the inbox dropped because the lifter fell behind (realtime).
+    /// Frames and point messages (`sensor/*`) the inbox dropped because the lifter fell behind
+    /// (realtime; clock ticks superseded by newer ones are not counted).
     pub dropped: u64,
 }
 
@@ -267,7 +268,7 @@ pub async fn run(ctx: NodeContext, cfg: LifterNodeConfig) -> anyhow::Result<Lift
     }
     // the end of stream goes on to the nodes that follow this one after the final outputs
     inbox.finish().await;
-    summary.dropped = ctx.stats().dropped_on(|_| true);
+    summary.dropped = ctx.stats().dropped_on(|t| t.starts_with("sensor/"));
     ctx.close().await;
     Ok(summary)
 }
