@@ -433,40 +433,37 @@ async fn start_nodes(
         all.extend(["lifter".to_string(), "detector".to_string()]);
     }
     let fuser = match args.surface {
-        SurfaceArg::Occupancy if shared_trunk => {
-            let ctx = node("fuser").await?;
-            let cfg = egovox_fuser::FuserConfig {
-                source: egovox_fuser::SurfaceSource::Occupancy,
-                stop_on_eos: true,
-                upstream: Some("detector".into()),
-                ..Default::default()
-            };
-            sinks.push("fuser".to_string());
-            Some(tokio::spawn(egovox_fuser::run(ctx, cfg)))
-        }
         SurfaceArg::Occupancy => {
-            let ctx = node("occupancy").await?;
-            let mut cfg =
-                egovox_occupancy::OccupancyNodeConfig::new(model_config.clone(), weights.clone());
-            cfg.preloaded = model.clone();
-            cfg.stop_on_eos = true;
-            model_nodes.push(tokio::spawn(async move {
-                let s = egovox_occupancy::run(ctx, cfg).await?;
-                let ms = 1e3 * s.compute_s / s.volumes.max(1) as f64;
-                anyhow::Ok((
-                    format!(
-                        "occupancy: {} volumes, {} rejected; {ms:.0} ms each",
-                        s.volumes, s.rejected
-                    ),
-                    ModelCost::Occupancy { ms },
-                ))
-            }));
-            all.push("occupancy".to_string());
+            // the occupancy comes from the detector's 3D net pass, or from its own node
+            let upstream = if shared_trunk {
+                "detector"
+            } else {
+                let ctx = node("occupancy").await?;
+                let mut cfg = egovox_occupancy::OccupancyNodeConfig::new(
+                    model_config.clone(),
+                    weights.clone(),
+                );
+                cfg.preloaded = model.clone();
+                cfg.stop_on_eos = true;
+                model_nodes.push(tokio::spawn(async move {
+                    let s = egovox_occupancy::run(ctx, cfg).await?;
+                    let ms = 1e3 * s.compute_s / s.volumes.max(1) as f64;
+                    anyhow::Ok((
+                        format!(
+                            "occupancy: {} volumes, {} rejected; {ms:.0} ms each",
+                            s.volumes, s.rejected
+                        ),
+                        ModelCost::Occupancy { ms },
+                    ))
+                }));
+                all.push("occupancy".to_string());
+                "occupancy"
+            };
             let ctx = node("fuser").await?;
             let cfg = egovox_fuser::FuserConfig {
                 source: egovox_fuser::SurfaceSource::Occupancy,
                 stop_on_eos: true,
-                upstream: Some("occupancy".into()),
+                upstream: Some(upstream.into()),
                 ..Default::default()
             };
             sinks.push("fuser".to_string());
