@@ -95,6 +95,17 @@ pub struct Lifter {
     cfg: LifterConfig,
 }
 
+/// `v.floor()` without the library call for a clamped, non-negative coordinate (its truncation);
+/// anything else (negative, NaN, huge) takes `floor`.
+#[inline]
+fn floor_nonneg(v: f32) -> f32 {
+    if (0.0..8_388_608.0).contains(&v) {
+        v as u32 as f32
+    } else {
+        v.floor()
+    }
+}
+
 impl Lifter {
     pub fn new(cfg: &LifterConfig) -> Self {
         Self { cfg: cfg.clone() }
@@ -156,7 +167,7 @@ impl Lifter {
         let gy = uv[1] as f32 / (cam.height as f32 / 2.0) - 1.0;
         let ix = (((gx + 1.0) * wf_f - 1.0) / 2.0).clamp(0.0, wf_f - 1.0);
         let iy = (((gy + 1.0) * hf_f - 1.0) / 2.0).clamp(0.0, hf_f - 1.0);
-        let (x0, y0) = (ix.floor(), iy.floor());
+        let (x0, y0) = (floor_nonneg(ix), floor_nonneg(iy));
         let (x1, y1) = (x0 + 1.0, y0 + 1.0);
         let taps = [
             (x0, y0, (x1 - ix) * (y1 - iy)),
@@ -180,10 +191,11 @@ impl Lifter {
         let e = self.cfg.voxel_extent;
         let [nd, nh, nw] = self.cfg.voxel_size_dhw;
         let vm = self.voxel_m();
-        let ix = ((p.x - e[0]) / vm[0]).floor();
-        let iy = ((p.y - e[2]) / vm[1]).floor();
-        let iz = ((p.z - e[4]) / vm[2]).floor();
-        // NaN fails every comparison, so it is rejected here too.
+        let ix = (p.x - e[0]) / vm[0];
+        let iy = (p.y - e[2]) / vm[1];
+        let iz = (p.z - e[4]) / vm[2];
+        // floor(v) is in [0, n) exactly when v is, and then it is v's truncation (no library
+        // call); NaN fails every comparison, so it is rejected here too.
         let inside = |v: f64, n: usize| v >= 0.0 && v < n as f64;
         if inside(ix, nw) && inside(iy, nh) && inside(iz, nd) {
             Some((iz as usize * nh + iy as usize) * nw + ix as usize)

@@ -52,7 +52,7 @@ fn floor(v: f32) -> f32 {
     }
 }
 
-#[inline]
+#[inline(always)]
 fn taps(x: f32, y: f32, h: usize, w: usize) -> Taps {
     let (ix, gx) = clip(x, w);
     let (iy, gy) = clip(y, h);

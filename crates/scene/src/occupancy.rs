@@ -382,7 +382,9 @@ impl<'a> LocalSampler<'a> {
                     if f.iter().any(|v| !v.is_finite()) {
                         continue;
                     }
-                    let i = f.map(|v| v.floor() as i32);
+                    // floor without the library call: a non-negative coordinate's truncation is
+                    // its floor, and a negative one is outside (the check below) either way
+                    let i = f.map(|v| if v >= 0.0 { v as i32 } else { -1 });
                     if (0..3).any(|a| i[a] < 0 || i[a] >= lim[a]) {
                         continue;
                     }
