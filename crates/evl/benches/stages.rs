@@ -527,9 +527,14 @@ fn peak_rss_mb() -> Option<f64> {
 }
 
 fn main() -> Result<()> {
-    // As the egovox binary does: candle's elementwise ops run on the calling thread instead of
-    // candle's spinning pool (services/egovox/src/main.rs says why). A value set is kept.
-    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+    // As the egovox binary does for the cpu model: candle's elementwise ops run on the calling
+    // thread instead of candle's spinning pool (services/egovox/src/main.rs says why), unless
+    // only the released variants run (they are faster with the pool). A value set is kept.
+    let released_only = std::env::args()
+        .collect::<Vec<_>>()
+        .windows(2)
+        .any(|w| w[0] == "--only" && w[1] != "cpu");
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() && !released_only {
         // SAFETY: the first thing main does, before any other thread exists.
         unsafe { std::env::set_var("CANDLE_NUM_THREADS", "1") };
     }

@@ -31,16 +31,41 @@ use cli::{Cli, Command, ControlOp, FuserSourceArg, NodeCommand};
 static ALLOCATOR: heap::Counting = heap::Counting;
 
 /// candle runs large elementwise ops on a thread pool of its own whose idle workers spin before
-/// they park; beside the nodes' own parallel work (the crate's kernels on rayon) that spinning
-/// takes the cores the compute needs: `egovox demo --pace lockstep --stride 0.1` ran at a
-/// real-time factor of 1.20 with the pool and 1.40 without it (docs/BENCHMARKS.md). With
-/// `CANDLE_NUM_THREADS=1` the pool has no workers and those ops run on the calling thread. A
-/// value set in the environment is kept.
+/// they park. Beside the cpu model's own parallel work (the crate's kernels on rayon) that
+/// spinning takes the cores the compute needs: `egovox demo --pace lockstep --stride 0.1` ran at
+/// a real-time factor of 1.20 with the pool and 1.40 without it. The released models' ViT and DPT
+/// do large elementwise work that the pool speeds up (a `lite` snippet: 13.7 s with it, 15.3-15.8 s
+/// without; docs/BENCHMARKS.md). So unless `CANDLE_NUM_THREADS` is set, a command line whose
+/// `--model-config` names a released (DINOv2) model keeps the pool, and any other runs those ops
+/// on the calling thread (`CANDLE_NUM_THREADS=1`: a pool without workers).
 fn inline_candle_elementwise() {
-    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+    if std::env::var_os("CANDLE_NUM_THREADS").is_some() {
+        return;
+    }
+    let args: Vec<String> = std::env::args().collect();
+    let released = released_model_named(&args);
+    if !released {
         // SAFETY: the first thing main does, before any other thread exists.
         unsafe { std::env::set_var("CANDLE_NUM_THREADS", "1") };
     }
+}
+
+/// Whether a command line's `--model-config FILE` (or `--model-config=FILE`) is a config of a
+/// released model (a DINOv2 encoder); false without one or when the file does not load (the
+/// command reports that itself).
+fn released_model_named(args: &[String]) -> bool {
+    let config =
+        args.iter()
+            .enumerate()
+            .find_map(|(i, a)| match a.strip_prefix("--model-config") {
+                Some("") => args.get(i + 1).cloned(),
+                Some(v) => v.strip_prefix('=').map(String::from),
+                None => None,
+            });
+    config.is_some_and(|c| {
+        egovox_evl::config::EvlConfig::load(&c)
+            .is_ok_and(|cfg| matches!(cfg.encoder, egovox_evl::config::EncoderConfig::Dinov2(_)))
+    })
 }
 
 fn main() -> std::process::ExitCode {
@@ -489,4 +514,46 @@ pub fn write_scene_csv(
     )
     .with_context(|| format!("cannot write {}", path.display()))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::released_model_named;
+
+    #[test]
+    fn released_models_are_told_from_the_command_line() {
+        let configs = concat!(env!("CARGO_MANIFEST_DIR"), "/../../crates/evl/configs");
+        let args = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let lite = format!("{configs}/lite.json");
+        let cpu = format!("{configs}/cpu.json");
+        assert!(released_model_named(&args(&[
+            "egovox",
+            "demo",
+            "--model-config",
+            &lite
+        ])));
+        assert!(released_model_named(&args(&[
+            "egovox",
+            "demo",
+            &format!("--model-config={lite}")
+        ])));
+        assert!(!released_model_named(&args(&[
+            "egovox",
+            "demo",
+            "--model-config",
+            &cpu
+        ])));
+        assert!(!released_model_named(&args(&["egovox", "demo"])));
+        assert!(!released_model_named(&args(&[
+            "egovox",
+            "demo",
+            "--model-config"
+        ])));
+        assert!(!released_model_named(&args(&[
+            "egovox",
+            "demo",
+            "--model-config",
+            "/no/such/config.json"
+        ])));
+    }
 }
