@@ -95,17 +95,6 @@ pub struct Lifter {
     cfg: LifterConfig,
 }
 
-/// `v.floor()` without the library call for a clamped, non-negative coordinate (its truncation);
-/// anything else (negative, NaN, huge) takes `floor`.
-#[inline]
-fn floor_nonneg(v: f32) -> f32 {
-    if (0.0..8_388_608.0).contains(&v) {
-        v as u32 as f32
-    } else {
-        v.floor()
-    }
-}
-
 impl Lifter {
     pub fn new(cfg: &LifterConfig) -> Self {
         Self { cfg: cfg.clone() }
@@ -167,7 +156,7 @@ impl Lifter {
         let gy = uv[1] as f32 / (cam.height as f32 / 2.0) - 1.0;
         let ix = (((gx + 1.0) * wf_f - 1.0) / 2.0).clamp(0.0, wf_f - 1.0);
         let iy = (((gy + 1.0) * hf_f - 1.0) / 2.0).clamp(0.0, hf_f - 1.0);
-        let (x0, y0) = (floor_nonneg(ix), floor_nonneg(iy));
+        let (x0, y0) = (egovox_ops::floor_nonneg(ix), egovox_ops::floor_nonneg(iy));
         let (x1, y1) = (x0 + 1.0, y0 + 1.0);
         let taps = [
             (x0, y0, (x1 - ix) * (y1 - iy)),

@@ -41,10 +41,11 @@ fn clip(v: f32, size: usize) -> (f32, f32) {
     }
 }
 
-/// `v.floor()` without the library call for the clamped, non-negative coordinates (the
-/// truncation of a non-negative float is its floor; NaN and negatives take `floor`).
+/// `v.floor()` without the library call for a clamped, non-negative coordinate: its truncation
+/// (exact below 2^23). Negatives, NaN and larger values take `floor`. Without SSE4.1 in the target
+/// (the default x86-64 build) `f32::floor` is a library call per sample.
 #[inline]
-fn floor(v: f32) -> f32 {
+pub fn floor_nonneg(v: f32) -> f32 {
     if (0.0..8_388_608.0).contains(&v) {
         v as u32 as f32
     } else {
@@ -56,8 +57,8 @@ fn floor(v: f32) -> f32 {
 fn taps(x: f32, y: f32, h: usize, w: usize) -> Taps {
     let (ix, gx) = clip(x, w);
     let (iy, gy) = clip(y, h);
-    let ix_nw = floor(ix);
-    let iy_nw = floor(iy);
+    let ix_nw = floor_nonneg(ix);
+    let iy_nw = floor_nonneg(iy);
     let ix_se = ix_nw + 1.0;
     let iy_se = iy_nw + 1.0;
     let nw = (ix_se - ix) * (iy_se - iy);
@@ -409,6 +410,27 @@ mod tests {
             })
             .collect();
         Tensor::from_vec(v, (b, n, 2), &Device::Cpu).unwrap()
+    }
+
+    #[test]
+    fn floor_nonneg_is_floor() {
+        let mut v = -3.0f32;
+        while v < 300.0 {
+            assert_eq!(floor_nonneg(v).to_bits(), v.floor().to_bits(), "{v}");
+            v += 0.037;
+        }
+        for v in [
+            0.0,
+            1.0 - f32::EPSILON,
+            8_388_607.5,
+            8_388_608.0,
+            1e30,
+            -0.5,
+            -1e30,
+        ] {
+            assert_eq!(floor_nonneg(v), v.floor(), "{v}");
+        }
+        assert!(floor_nonneg(f32::NAN).is_nan());
     }
 
     #[test]

@@ -29,7 +29,9 @@ mod upsample3d;
 pub use affine::channel_affine;
 pub use conv3d::{Conv3dConfig, conv3d, conv3d_backward, conv3d_relu};
 pub use fused::{FusedHeads, HeadTensors};
-pub use grid_sample::{accumulate_frame_samples, bilinear_sample_2d, normalized_to_pixel};
+pub use grid_sample::{
+    accumulate_frame_samples, bilinear_sample_2d, floor_nonneg, normalized_to_pixel,
+};
 pub use pool3d::{Pool3dConfig, avg_pool3d, max_pool3d};
 pub use upsample3d::{upsample_trilinear3d, upsample_trilinear3d_x2};
 
