@@ -7,7 +7,7 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use common::{egovox, ok_both};
+use common::{egovox, ok_both, sim_scene};
 
 fn copy_dir(from: &Path, to: &Path) {
     std::fs::create_dir_all(to).unwrap();
@@ -49,14 +49,7 @@ fn benchmark_shards_merge_resume_and_match_eval() {
     std::fs::write(ase.join("seq_broken/shards-0000.tar"), b"not a tar").unwrap();
     // The shards' source scene gives the GT mesh, named as efm3d's ase_mesh folder names it.
     let scene = root.join("scene_1");
-    ok_both(
-        egovox()
-            .args(["sim", "--seed", "1", "--seconds", "3", "--out"])
-            .arg(&scene)
-            .output()
-            .unwrap(),
-        "sim",
-    );
+    sim_scene(1, 3.0, &scene);
     let meshes = root.join("data/ase_mesh");
     std::fs::create_dir_all(&meshes).unwrap();
     for name in ["seq_a", "seq_b"] {
@@ -289,14 +282,7 @@ fn benchmark_reads_the_aeo_layout() {
 fn benchmark_runs_simulated_scenes() {
     let dir = tempfile::tempdir().unwrap();
     let scenes = dir.path().join("val");
-    ok_both(
-        egovox()
-            .args(["sim", "--seed", "500000", "--seconds", "2.5", "--out"])
-            .arg(scenes.join("scene_500000"))
-            .output()
-            .unwrap(),
-        "sim",
-    );
+    sim_scene(500000, 2.5, &scenes.join("scene_500000"));
     let out = dir.path().join("out");
     let (md, log) = ok_both(
         egovox()

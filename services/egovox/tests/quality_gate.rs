@@ -15,7 +15,7 @@ mod common;
 
 use std::path::Path;
 
-use common::{egovox, ok_both};
+use common::{egovox, ok_both, sim_scene};
 
 /// Lowest acceptable values: about 15 % under the shipped model's (Acc: about 15 % over).
 const MIN_SNIPPET_MAP: f64 = 0.30;
@@ -31,15 +31,8 @@ fn json(p: &Path) -> serde_json::Value {
 fn shipped_model_stays_above_the_quality_floors() {
     let dir = tempfile::tempdir().unwrap();
     let scenes = dir.path().join("gate");
-    for seed in ["11", "12"] {
-        ok_both(
-            egovox()
-                .args(["sim", "--seed", seed, "--seconds", "6", "--out"])
-                .arg(scenes.join(format!("scene_{seed}")))
-                .output()
-                .unwrap(),
-            "sim",
-        );
+    for seed in [11u64, 12] {
+        sim_scene(seed, 6.0, &scenes.join(format!("scene_{seed}")));
     }
     let out = dir.path().join("out");
     let (md, _) = ok_both(
@@ -57,7 +50,7 @@ fn shipped_model_stays_above_the_quality_floors() {
     let mut sequence = Vec::new();
     let mut acc = Vec::new();
     let mut prec = Vec::new();
-    for seed in ["11", "12"] {
+    for seed in [11u64, 12] {
         let r = json(&out.join(format!("sim/scene_{seed}/result.json")));
         snippet.push(r["snippet_map"].as_f64().expect("snippet mAP"));
         sequence.push(r["sequence_map"].as_f64().expect("sequence mAP"));

@@ -7,7 +7,7 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use common::{egovox, ok};
+use common::{egovox, ok, sim_scene};
 
 fn config(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../../crates/evl/configs/{name}.json"))
@@ -17,14 +17,7 @@ fn config(name: &str) -> PathBuf {
 fn lite_checkpoint_runs_the_demo_graph_and_inspect_names_it() {
     let dir = tempfile::tempdir().unwrap();
     let scene = dir.path().join("scene");
-    ok(
-        egovox()
-            .args(["sim", "--seed", "5", "--seconds", "1", "--out"])
-            .arg(&scene)
-            .output()
-            .unwrap(),
-        "sim",
-    );
+    sim_scene(5, 1.0, &scene);
     let rec = dir.path().join("one-snippet.mcap");
     ok(
         egovox()

@@ -2,6 +2,7 @@
 
 #![allow(dead_code)]
 
+use std::path::Path;
 use std::process::{Command, Output};
 
 /// The binary under test.
@@ -20,4 +21,23 @@ pub fn ok_both(out: Output, what: &str) -> (String, String) {
     let stderr = String::from_utf8_lossy(&out.stderr).to_string();
     assert!(out.status.success(), "{what} failed:\n{stdout}\n{stderr}");
     (stdout, stderr)
+}
+
+/// `egovox sim --seed SEED --seconds S --out DIR`: a simulated scene folder, which must succeed.
+pub fn sim_scene(seed: u64, seconds: f64, out: &Path) {
+    ok(
+        egovox()
+            .args([
+                "sim",
+                "--seed",
+                &seed.to_string(),
+                "--seconds",
+                &seconds.to_string(),
+            ])
+            .arg("--out")
+            .arg(out)
+            .output()
+            .unwrap(),
+        "sim",
+    );
 }
