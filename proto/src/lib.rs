@@ -13,6 +13,7 @@ pub mod v1 {
 
 pub mod convert;
 pub mod depth;
+pub mod mesh;
 pub mod retime;
 pub mod taxonomy;
 pub mod topics;
@@ -50,6 +51,7 @@ named!(
     Boxes,
     Volume,
     Mesh,
+    MeshUpdate,
     Metrics,
     NodeStatus,
     ReplayClock,

@@ -15,6 +15,7 @@ pub fn message_type_for_topic(topic: &str) -> Option<&'static str> {
         ["gt", "depth", _] => "egovox.v1.DepthFrame",
         ["gt", "obbs"] | ["pred", "obbs"] | ["scene", "obbs"] => "egovox.v1.Boxes",
         ["gt", "mesh"] | ["scene", "mesh"] => "egovox.v1.Mesh",
+        ["scene", "mesh", "blocks"] => "egovox.v1.MeshUpdate",
         ["gt", "visible"] => "egovox.v1.Visibility",
         ["lifted"] | ["pred", "occupancy"] => "egovox.v1.Volume",
         ["eval", "metrics"] => "egovox.v1.Metrics",
@@ -44,6 +45,8 @@ pub const PRED_OBBS: &str = "pred/obbs";
 pub const PRED_OCCUPANCY: &str = "pred/occupancy";
 pub const SCENE_OBBS: &str = "scene/obbs";
 pub const SCENE_MESH: &str = "scene/mesh";
+/// Changed blocks of the fused surface (`egovox.v1.MeshUpdate`), what viewers follow.
+pub const SCENE_MESH_BLOCKS: &str = "scene/mesh/blocks";
 pub const EVAL_METRICS: &str = "eval/metrics";
 pub const REPLAY_CLOCK: &str = "replay/clock";
 pub const CONTROL_REPLAY: &str = "control/replay";
@@ -84,6 +87,10 @@ mod tests {
             Some("egovox.v1.DepthFrame")
         );
         assert_eq!(message_type_for_topic("scene/mesh"), Some("egovox.v1.Mesh"));
+        assert_eq!(
+            message_type_for_topic("scene/mesh/blocks"),
+            Some("egovox.v1.MeshUpdate")
+        );
         assert_eq!(
             message_type_for_topic("stats/recorder"),
             Some("egovox.v1.NodeStatus")

@@ -21,7 +21,7 @@ pub mod tsdf;
 
 pub use error::SceneError;
 pub use grid::{BLOCK_SIDE, BLOCK_VOXELS, BlockGrid, BlockKey};
-pub use mcubes::{Inside, McParams, McVoxel, marching_cubes};
+pub use mcubes::{BlockMesh, IncrementalMesher, Inside, McParams, McVoxel, marching_cubes};
 pub use mesh::{Mesh, PlyFormat};
 pub use occupancy::{FuseStats, OccupancyConfig, OccupancyFusion, OccupancyVoxel};
 pub use tracker::{

@@ -8,12 +8,16 @@
 //! loops, each loop is fanned into triangles.
 //! Cubes span voxel centres; a cube is meshed only if all 8 corner voxels exist and have
 //! weight >= the minimum. Vertices are interpolated linearly between voxel centres.
+//! Each block's cubes are extracted on their own ([`BlockMesh`]) and welded along the block faces,
+//! which lets [`IncrementalMesher`] re-extract only the blocks a fusion step changed.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::hash::{Hash, Hasher};
 use std::sync::OnceLock;
 
-use crate::grid::{BLOCK_SIDE, BlockGrid, IntBuildHasher, local_index};
+use rayon::prelude::*;
+
+use crate::grid::{BLOCK_SIDE, BlockGrid, BlockKey, IntBuildHasher, local_index};
 use crate::mesh::Mesh;
 
 /// Which side of the iso-level is the inside (the side the normals point away from).
@@ -230,7 +234,7 @@ fn table() -> &'static [Vec<[u8; 3]>] {
 }
 
 /// A grid edge: the global voxel index of its lower end and its axis.
-#[derive(Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct EdgeKey([i32; 3], u8);
 
 impl Hash for EdgeKey {
@@ -245,81 +249,106 @@ impl Hash for EdgeKey {
 }
 
 const N9: usize = BLOCK_SIDE + 1;
+/// Edge slots of one block's cubes: lower end (0..=8 per axis) times three axes.
+const EDGE_SLOTS: usize = 3 * N9 * N9 * N9;
 
-/// Extracts the iso-surface of a block grid. Output order is deterministic (sorted blocks).
-pub fn marching_cubes<V: McVoxel>(grid: &BlockGrid<V>, params: &McParams) -> Mesh {
-    let table = table();
-    let edge_list = edges();
-    let h = grid.voxel_m();
-    let origin = grid.origin();
-    let mut mesh = Mesh::default();
-    let mut vertex_of: HashMap<EdgeKey, u32, IntBuildHasher> = HashMap::default();
-    // Values of the block plus one layer from its +x/+y/+z neighbours; NaN where unusable.
-    let mut vals = vec![f32::NAN; N9 * N9 * N9];
+/// The surface inside one block: the triangles of the cubes whose lower corner voxel lies in the
+/// block, with vertices of their own. It depends on the block's voxels and those of its +x, +y,
+/// +z neighbours (one layer), so it changes only when one of those eight blocks changes.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct BlockMesh {
+    /// Vertex positions (world, m).
+    pub vertices: Vec<[f32; 3]>,
+    /// Vertex indices of each triangle, into `vertices`.
+    pub triangles: Vec<[u32; 3]>,
+    /// The grid edge each vertex lies on, for welding blocks into one mesh.
+    edges: Vec<EdgeKey>,
+}
+
+impl BlockMesh {
+    /// Whether the block holds no surface.
+    pub fn is_empty(&self) -> bool {
+        self.triangles.is_empty()
+    }
+
+    /// Heap bytes held.
+    pub fn memory_bytes(&self) -> usize {
+        self.vertices.capacity() * 12 + self.triangles.capacity() * 12 + self.edges.capacity() * 16
+    }
+}
+
+/// Reusable buffers of one block extraction.
+struct Scratch {
+    /// Values of the block plus one layer from its +x/+y/+z neighbours; NaN where unusable.
+    vals: Vec<f32>,
+    /// Local vertex of each edge slot of the block, or `u32::MAX`.
+    slot: Vec<u32>,
+}
+
+impl Scratch {
+    fn new() -> Self {
+        Self {
+            vals: vec![f32::NAN; N9 * N9 * N9],
+            slot: vec![u32::MAX; EDGE_SLOTS],
+        }
+    }
+}
+
+/// Extracts the surface of the cubes owned by block `key` into `out` (cleared first).
+fn extract_block<V: McVoxel>(
+    grid: &BlockGrid<V>,
+    key: BlockKey,
+    params: &McParams,
+    scratch: &mut Scratch,
+    out: &mut BlockMesh,
+) {
+    out.vertices.clear();
+    out.triangles.clear();
+    out.edges.clear();
     let sign = match params.inside {
         Inside::Above => 1.0f32,
         Inside::Below => -1.0f32,
     };
-    for key in grid.sorted_keys() {
-        let mut nb: [Option<&crate::grid::Block<V>>; 8] = [None; 8];
-        for (c, slot) in nb.iter_mut().enumerate() {
-            let [dx, dy, dz] = corner_pos(c);
-            *slot = grid.block(&key.offset(dx as i32, dy as i32, dz as i32));
-        }
-        let mut any = false;
-        for lz in 0..N9 {
-            for ly in 0..N9 {
-                for lx in 0..N9 {
-                    let which = usize::from(lx == BLOCK_SIDE)
-                        | usize::from(ly == BLOCK_SIDE) << 1
-                        | usize::from(lz == BLOCK_SIDE) << 2;
-                    let v = nb[which].map_or(f32::NAN, |b| {
-                        let vox = b[local_index(lx % BLOCK_SIDE, ly % BLOCK_SIDE, lz % BLOCK_SIDE)];
-                        // Written so that a NaN weight or value is unusable too.
-                        if vox.weight() >= params.min_weight && vox.value().is_finite() {
-                            // Flip so that "inside" is always "above" below.
-                            sign * (vox.value() - params.iso)
-                        } else {
-                            f32::NAN
-                        }
-                    });
-                    any |= !v.is_nan();
-                    vals[lx + N9 * (ly + N9 * lz)] = v;
-                }
+    let mut nb: [Option<&crate::grid::Block<V>>; 8] = [None; 8];
+    for (c, slot) in nb.iter_mut().enumerate() {
+        let [dx, dy, dz] = corner_pos(c);
+        *slot = grid.block(&key.offset(dx as i32, dy as i32, dz as i32));
+    }
+    if nb[0].is_none() {
+        return;
+    }
+    let vals = &mut scratch.vals;
+    let mut any = false;
+    for lz in 0..N9 {
+        for ly in 0..N9 {
+            for lx in 0..N9 {
+                let which = usize::from(lx == BLOCK_SIDE)
+                    | usize::from(ly == BLOCK_SIDE) << 1
+                    | usize::from(lz == BLOCK_SIDE) << 2;
+                let v = nb[which].map_or(f32::NAN, |b| {
+                    let vox = b[local_index(lx % BLOCK_SIDE, ly % BLOCK_SIDE, lz % BLOCK_SIDE)];
+                    // Written so that a NaN weight or value is unusable too.
+                    if vox.weight() >= params.min_weight && vox.value().is_finite() {
+                        // Flip so that "inside" is always "above" below.
+                        sign * (vox.value() - params.iso)
+                    } else {
+                        f32::NAN
+                    }
+                });
+                any |= !v.is_nan();
+                vals[lx + N9 * (ly + N9 * lz)] = v;
             }
         }
-        if !any {
-            continue;
-        }
-        let base = key.first_voxel();
-        extract_block(
-            &vals,
-            base,
-            table,
-            &edge_list,
-            &mut vertex_of,
-            &mut mesh,
-            h,
-            origin,
-        );
     }
-    mesh
-}
-
-#[expect(
-    clippy::too_many_arguments,
-    reason = "inner loop of marching_cubes, split out for readability"
-)]
-fn extract_block(
-    vals: &[f32],
-    base: [i32; 3],
-    table: &[Vec<[u8; 3]>],
-    edge_list: &[(usize, usize); 12],
-    vertex_of: &mut HashMap<EdgeKey, u32, IntBuildHasher>,
-    mesh: &mut Mesh,
-    h: f64,
-    origin: nalgebra::Vector3<f64>,
-) {
+    if !any {
+        return;
+    }
+    let table = table();
+    let edge_list = edges();
+    let (h, origin) = (grid.voxel_m(), grid.origin());
+    let base = key.first_voxel();
+    let slots = &mut scratch.slot;
+    slots.fill(u32::MAX);
     let at = |x: usize, y: usize, z: usize| vals[x + N9 * (y + N9 * z)];
     for lz in 0..BLOCK_SIDE {
         for ly in 0..BLOCK_SIDE {
@@ -347,15 +376,16 @@ fn extract_block(
                     for (slot, &e) in idx.iter_mut().zip(tri) {
                         let (c0, axis) = edge_list[e as usize];
                         let p0 = corner_pos(c0);
-                        let g = [
-                            base[0] + (lx + p0[0]) as i32,
-                            base[1] + (ly + p0[1]) as i32,
-                            base[2] + (lz + p0[2]) as i32,
-                        ];
-                        let key = EdgeKey(g, axis as u8);
-                        *slot = *vertex_of.entry(key).or_insert_with(|| {
-                            // Always interpolated from the lower end, so every cube sharing
-                            // the edge would compute the same bits.
+                        let l = [lx + p0[0], ly + p0[1], lz + p0[2]];
+                        let s = axis * N9 * N9 * N9 + l[0] + N9 * (l[1] + N9 * l[2]);
+                        if slots[s] == u32::MAX {
+                            let g = [
+                                base[0] + l[0] as i32,
+                                base[1] + l[1] as i32,
+                                base[2] + l[2] as i32,
+                            ];
+                            // Always interpolated from the lower end, so every cube (and every
+                            // block) sharing the edge computes the same bits.
                             let (v0, v1) = (corner[c0], corner[c0 | (1 << axis)]);
                             let t = f64::from(v0) / (f64::from(v0) - f64::from(v1));
                             let mut p = [
@@ -364,19 +394,197 @@ fn extract_block(
                                 f64::from(g[2]) + 0.5,
                             ];
                             p[axis] += t;
-                            let n = mesh.vertices.len() as u32;
-                            mesh.vertices.push([
+                            slots[s] = out.vertices.len() as u32;
+                            out.vertices.push([
                                 (origin.x + p[0] * h) as f32,
                                 (origin.y + p[1] * h) as f32,
                                 (origin.z + p[2] * h) as f32,
                             ]);
-                            n
-                        });
+                            out.edges.push(EdgeKey(g, axis as u8));
+                        }
+                        *slot = slots[s];
                     }
-                    mesh.triangles.push(idx);
+                    out.triangles.push(idx);
                 }
             }
         }
+    }
+}
+
+/// Whether a vertex on `edge` can be shared with another block's cubes: the edge lies on a face
+/// of the block (the four cubes around it are not all in `key`).
+fn on_block_face(key: BlockKey, edge: &EdgeKey) -> bool {
+    let base = key.first_voxel();
+    let axis = usize::from(edge.1);
+    (0..3).any(|k| {
+        let l = edge.0[k] - base[k];
+        if k == axis {
+            l >= BLOCK_SIDE as i32
+        } else {
+            l == 0 || l >= BLOCK_SIDE as i32
+        }
+    })
+}
+
+/// Joins block meshes (in the order given) into one mesh, one vertex per crossed grid edge.
+struct Welder {
+    mesh: Mesh,
+    shared: HashMap<EdgeKey, u32, IntBuildHasher>,
+    local: Vec<u32>,
+}
+
+impl Welder {
+    fn new() -> Self {
+        Self {
+            mesh: Mesh::default(),
+            shared: HashMap::default(),
+            local: Vec::new(),
+        }
+    }
+
+    fn add(&mut self, key: BlockKey, block: &BlockMesh) {
+        self.local.clear();
+        for (v, e) in block.vertices.iter().zip(&block.edges) {
+            let next = self.mesh.vertices.len() as u32;
+            let index = if on_block_face(key, e) {
+                *self.shared.entry(*e).or_insert(next)
+            } else {
+                next
+            };
+            if index == next {
+                self.mesh.vertices.push(*v);
+            }
+            self.local.push(index);
+        }
+        let local = &self.local;
+        self.mesh
+            .triangles
+            .extend(block.triangles.iter().map(|t| t.map(|i| local[i as usize])));
+    }
+}
+
+/// Extracts the iso-surface of a block grid. Output order is deterministic (sorted blocks).
+pub fn marching_cubes<V: McVoxel>(grid: &BlockGrid<V>, params: &McParams) -> Mesh {
+    let mut scratch = Scratch::new();
+    let mut block = BlockMesh::default();
+    let mut welder = Welder::new();
+    for key in grid.sorted_keys() {
+        extract_block(grid, key, params, &mut scratch, &mut block);
+        welder.add(key, &block);
+    }
+    welder.mesh
+}
+
+/// The surface of a growing grid kept per block, so that an update re-extracts only the blocks
+/// whose voxels changed (and the -x/-y/-z neighbours whose cubes read them).
+///
+/// Tell it which blocks changed with [`IncrementalMesher::mark_changed`], then call
+/// [`IncrementalMesher::update`]: it returns the blocks whose surface differs from before.
+/// [`IncrementalMesher::mesh`] joins the blocks into the same mesh as [`marching_cubes`] on the
+/// grid, vertex for vertex.
+#[derive(Debug, Clone)]
+pub struct IncrementalMesher {
+    params: McParams,
+    blocks: BTreeMap<BlockKey, BlockMesh>,
+    pending: HashSet<BlockKey, IntBuildHasher>,
+}
+
+impl IncrementalMesher {
+    /// An empty surface extracted with `params`.
+    pub fn new(params: McParams) -> Self {
+        Self {
+            params,
+            blocks: BTreeMap::new(),
+            pending: HashSet::default(),
+        }
+    }
+
+    /// The extraction settings.
+    pub fn params(&self) -> &McParams {
+        &self.params
+    }
+
+    /// Records that voxels of these blocks changed (or that the blocks were created).
+    pub fn mark_changed(&mut self, keys: impl IntoIterator<Item = BlockKey>) {
+        for key in keys {
+            // The cubes reading a voxel of `key` belong to `key` and its -x/-y/-z neighbours.
+            for c in 0..8 {
+                let [dx, dy, dz] = corner_pos(c);
+                self.pending
+                    .insert(key.offset(-(dx as i32), -(dy as i32), -(dz as i32)));
+            }
+        }
+    }
+
+    /// Blocks waiting to be re-extracted.
+    pub fn pending(&self) -> usize {
+        self.pending.len()
+    }
+
+    /// Re-extracts the pending blocks from `grid` (in parallel) and returns, sorted, the keys
+    /// whose surface changed; a block whose surface is now empty is dropped (its key is returned,
+    /// [`IncrementalMesher::block`] gives None).
+    pub fn update<V: McVoxel + Sync>(&mut self, grid: &BlockGrid<V>) -> Vec<BlockKey> {
+        let mut keys: Vec<BlockKey> = self.pending.drain().collect();
+        keys.sort_unstable();
+        let params = self.params;
+        let fresh: Vec<(BlockKey, BlockMesh)> = keys
+            .par_chunks(16)
+            .flat_map_iter(|chunk| {
+                let mut scratch = Scratch::new();
+                chunk
+                    .iter()
+                    .map(|&key| {
+                        let mut m = BlockMesh::default();
+                        extract_block(grid, key, &params, &mut scratch, &mut m);
+                        (key, m)
+                    })
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        let mut changed = Vec::new();
+        for (key, m) in fresh {
+            let old = self.blocks.get(&key);
+            if m.is_empty() {
+                if self.blocks.remove(&key).is_some() {
+                    changed.push(key);
+                }
+            } else if old != Some(&m) {
+                self.blocks.insert(key, m);
+                changed.push(key);
+            }
+        }
+        changed
+    }
+
+    /// The surface of one block, None when it holds none.
+    pub fn block(&self, key: &BlockKey) -> Option<&BlockMesh> {
+        self.blocks.get(key)
+    }
+
+    /// Every block holding surface, in key order.
+    pub fn blocks(&self) -> impl Iterator<Item = (&BlockKey, &BlockMesh)> {
+        self.blocks.iter()
+    }
+
+    /// Triangles over all blocks.
+    pub fn num_triangles(&self) -> usize {
+        self.blocks.values().map(|b| b.triangles.len()).sum()
+    }
+
+    /// Heap bytes held by the block surfaces.
+    pub fn memory_bytes(&self) -> usize {
+        self.blocks.values().map(BlockMesh::memory_bytes).sum()
+    }
+
+    /// The blocks joined into one mesh (equal to [`marching_cubes`] of the grid last updated
+    /// from, once nothing is pending).
+    pub fn mesh(&self) -> Mesh {
+        let mut welder = Welder::new();
+        for (key, block) in &self.blocks {
+            welder.add(*key, block);
+        }
+        welder.mesh
     }
 }
 
@@ -559,5 +767,68 @@ mod tests {
         let part = marching_cubes(&cut, &p);
         assert!(part.triangles.len() < full.triangles.len());
         assert!(!part.is_watertight());
+    }
+
+    #[test]
+    fn incremental_surface_equals_the_full_extraction() {
+        use rand::{Rng, SeedableRng};
+        let (n, h) = (40, 0.05);
+        let mut g = sphere_grid(n, h, 0.7, 1.0);
+        let p = McParams {
+            iso: 0.0,
+            min_weight: 0.0,
+            inside: Inside::Below,
+        };
+        let mut mesher = IncrementalMesher::new(p);
+        mesher.mark_changed(g.sorted_keys());
+        let first = mesher.update(&g);
+        assert_eq!(mesher.mesh(), marching_cubes(&g, &p));
+        assert_eq!(first.len(), mesher.blocks().count());
+        assert!(mesher.mesh().is_watertight());
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let keys = g.sorted_keys();
+        for step in 0..6 {
+            // Change a few blocks (values, a hole of unusable voxels, a new block).
+            let mut touched = Vec::new();
+            for _ in 0..4 {
+                let key = keys[rng.random_range(0..keys.len())];
+                let b = g.block_mut(&key).unwrap();
+                let bump: f32 = rng.random_range(-0.08..0.08);
+                for (i, v) in b.iter_mut().enumerate() {
+                    *v = if step == 3 && i % 7 == 0 {
+                        f32::NAN
+                    } else {
+                        *v + bump
+                    };
+                }
+                touched.push(key);
+            }
+            let before: BTreeMap<BlockKey, BlockMesh> =
+                mesher.blocks().map(|(k, b)| (*k, b.clone())).collect();
+            mesher.mark_changed(touched.iter().copied());
+            assert!(mesher.pending() >= touched.len());
+            let changed = mesher.update(&g);
+            assert_eq!(mesher.mesh(), marching_cubes(&g, &p), "step {step}");
+            // Exactly the blocks whose surface differs are reported.
+            let mut expect: Vec<BlockKey> = before
+                .keys()
+                .chain(mesher.blocks().map(|(k, _)| k))
+                .filter(|k| before.get(k) != mesher.block(k))
+                .copied()
+                .collect();
+            expect.sort_unstable();
+            expect.dedup();
+            assert_eq!(changed, expect, "step {step}");
+            assert!(!changed.is_empty());
+        }
+        // Blocks cleared to unusable voxels leave the surface.
+        for (_, b) in g.blocks_mut() {
+            b.fill(f32::NAN);
+        }
+        mesher.mark_changed(keys.iter().copied());
+        let gone = mesher.update(&g);
+        assert!(!gone.is_empty());
+        assert_eq!(mesher.blocks().count(), 0);
+        assert_eq!(mesher.num_triangles(), 0);
     }
 }

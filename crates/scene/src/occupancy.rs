@@ -5,6 +5,8 @@
 //! sample touching any unusable voxel is dropped. Then `v <- (v*w + 2*s) / (w + 2)`,
 //! `w <- w + 1.5` (unobserved voxels: v = 1.0, w = 0). Mesh: iso 0.5 on voxels with w >= 5.
 
+use std::collections::BTreeSet;
+
 use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -106,6 +108,8 @@ pub struct FuseStats {
 pub struct OccupancyFusion {
     config: OccupancyConfig,
     grid: BlockGrid<OccupancyVoxel>,
+    /// Blocks written since the last [`OccupancyFusion::take_touched`].
+    touched: BTreeSet<BlockKey>,
 }
 
 impl OccupancyFusion {
@@ -131,7 +135,11 @@ impl OccupancyFusion {
                 weight: 0.0,
             },
         )?;
-        Ok(Self { config, grid })
+        Ok(Self {
+            config,
+            grid,
+            touched: BTreeSet::new(),
+        })
     }
 
     /// The settings.
@@ -197,6 +205,7 @@ impl OccupancyFusion {
         let before = self.grid.num_blocks();
         for (key, s, n) in samples {
             stats.updated_voxels += n;
+            self.touched.insert(key);
             let block = self.grid.block_or_insert(key);
             for (v, &x) in block.iter_mut().zip(s.iter()) {
                 if !x.is_nan() {
@@ -274,16 +283,24 @@ impl OccupancyFusion {
         Ok(keys)
     }
 
-    /// Triangle mesh of the fused surface (iso `mesh_iso`, corners with weight >= `mesh_min_weight`).
+    /// The blocks written since the last call (sorted), for an [`crate::IncrementalMesher`].
+    pub fn take_touched(&mut self) -> Vec<BlockKey> {
+        std::mem::take(&mut self.touched).into_iter().collect()
+    }
+
+    /// Marching-cubes settings of the fused surface (iso `mesh_iso`, corners with weight >=
+    /// `mesh_min_weight`).
+    pub fn mesh_params(&self) -> McParams {
+        McParams {
+            iso: self.config.mesh_iso,
+            min_weight: self.config.mesh_min_weight,
+            inside: Inside::Above,
+        }
+    }
+
+    /// Triangle mesh of the fused surface.
     pub fn mesh(&self) -> Mesh {
-        marching_cubes(
-            &self.grid,
-            &McParams {
-                iso: self.config.mesh_iso,
-                min_weight: self.config.mesh_min_weight,
-                inside: Inside::Above,
-            },
-        )
+        marching_cubes(&self.grid, &self.mesh_params())
     }
 }
 

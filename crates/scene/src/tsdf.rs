@@ -7,7 +7,7 @@
 //! voxels with `sdf < -trunc` are skipped and the others average `min(sdf, trunc)` with weight 1.
 //! Unprojected pixel rays are computed once per calibration.
 
-use std::collections::HashSet;
+use std::collections::{BTreeSet, HashSet};
 
 use nalgebra::{Point3, Vector2, Vector3};
 use rayon::prelude::*;
@@ -296,6 +296,8 @@ pub struct TsdfFusion {
     config: TsdfConfig,
     grid: BlockGrid<TsdfVoxel>,
     rays: Option<CameraRays>,
+    /// Blocks written since the last [`TsdfFusion::take_touched`].
+    touched: BTreeSet<BlockKey>,
 }
 
 impl TsdfFusion {
@@ -325,6 +327,7 @@ impl TsdfFusion {
             config,
             grid,
             rays: None,
+            touched: BTreeSet::new(),
         })
     }
 
@@ -420,6 +423,7 @@ impl TsdfFusion {
         for (k, b) in work {
             self.grid.put_block(k, b);
         }
+        self.touched.extend(keys.iter().copied());
         tracing::debug!(
             valid_pixels = stats.valid_pixels,
             touched = stats.touched_blocks,
@@ -496,16 +500,24 @@ impl TsdfFusion {
         keys
     }
 
-    /// Triangle mesh of the zero level set (corners with >= `mesh_min_weight` observations).
+    /// The blocks written since the last call (sorted), for an [`crate::IncrementalMesher`].
+    pub fn take_touched(&mut self) -> Vec<BlockKey> {
+        std::mem::take(&mut self.touched).into_iter().collect()
+    }
+
+    /// Marching-cubes settings of the zero level set (corners with >= `mesh_min_weight`
+    /// observations).
+    pub fn mesh_params(&self) -> McParams {
+        McParams {
+            iso: 0.0,
+            min_weight: self.config.mesh_min_weight,
+            inside: Inside::Below,
+        }
+    }
+
+    /// Triangle mesh of the zero level set.
     pub fn mesh(&self) -> Mesh {
-        marching_cubes(
-            &self.grid,
-            &McParams {
-                iso: 0.0,
-                min_weight: self.config.mesh_min_weight,
-                inside: Inside::Below,
-            },
-        )
+        marching_cubes(&self.grid, &self.mesh_params())
     }
 
     /// Interpolation-free read of the voxel containing a world point.

@@ -93,11 +93,14 @@ pub struct Emitted {
     pub data: Vec<u8>,
 }
 
-/// How often the accumulating channels are re-sent (nanoseconds of log time).
+/// How often the accumulating channels are re-sent (nanoseconds of log time), and the bound on a
+/// mesh message.
 #[derive(Debug, Clone, Copy)]
 pub struct EmitOptions {
     pub trajectory_period_ns: u64,
     pub points_period_ns: u64,
+    /// Largest `/scene/mesh` message (encoded bytes) for block surfaces; more goes in several.
+    pub max_mesh_message_bytes: usize,
 }
 
 impl Default for EmitOptions {
@@ -105,6 +108,7 @@ impl Default for EmitOptions {
         Self {
             trajectory_period_ns: 500_000_000,
             points_period_ns: 1_000_000_000,
+            max_mesh_message_bytes: 1 << 20,
         }
     }
 }
@@ -348,28 +352,102 @@ pub fn frustum_update(view: &SceneView, stamp_ns: i64) -> fg::SceneUpdate {
     }
 }
 
-/// The fused mesh as one indexed triangle list.
-pub fn mesh_update(view: &SceneView, stamp_ns: i64) -> fg::SceneUpdate {
-    let mut entities = Vec::new();
-    if let Some(m) = view.mesh() {
-        let mut e = entity("mesh".into(), stamp_ns);
-        e.triangles.push(fg::TriangleListPrimitive {
-            pose: identity_pose(),
-            points: m
-                .vertices
-                .chunks_exact(3)
-                .map(|v| point([v[0] as f64, v[1] as f64, v[2] as f64]))
-                .collect(),
-            color: color([0.72, 0.76, 0.82], 1.0),
-            colors: Vec::new(),
-            indices: m.indices.clone(),
-        });
-        entities.push(e);
+/// Which blocks of the surface a mesh message carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MeshScope {
+    /// The blocks the last update changed (what every subscriber is sent live).
+    LastChange,
+    /// The whole surface (what a client subscribing now is sent).
+    All,
+}
+
+/// Foxglove entity id of a surface block.
+pub fn block_entity_id(index: [i32; 3]) -> String {
+    format!("mesh/{}/{}/{}", index[0], index[1], index[2])
+}
+
+fn mesh_color() -> Option<fg::Color> {
+    color([0.72, 0.76, 0.82], 1.0)
+}
+
+fn triangle_list(vertices: &[f32], indices: &[u32]) -> fg::TriangleListPrimitive {
+    fg::TriangleListPrimitive {
+        pose: identity_pose(),
+        points: vertices
+            .chunks_exact(3)
+            .map(|v| point([v[0] as f64, v[1] as f64, v[2] as f64]))
+            .collect(),
+        color: mesh_color(),
+        colors: Vec::new(),
+        indices: indices.to_vec(),
     }
-    fg::SceneUpdate {
-        deletions: delete_all(stamp_ns),
-        entities,
+}
+
+/// The fused surface as Foxglove scene updates. A surface kept by blocks goes as one entity per
+/// block (`mesh/x/y/z`): changed blocks replace their entity, removed ones are deleted by id, and
+/// the messages are split so that none exceeds `max_bytes` (a single block larger than that goes
+/// alone). `All`, and a change that replaced the whole surface, first delete every entity. A
+/// surface from whole `scene/mesh` messages goes as one entity `mesh`, in one message.
+pub fn mesh_updates(
+    view: &SceneView,
+    stamp_ns: i64,
+    scope: MeshScope,
+    max_bytes: usize,
+) -> Vec<fg::SceneUpdate> {
+    let surface = view.surface();
+    if !surface.from_blocks() {
+        let mut entities = Vec::new();
+        if let Some(m) = view.mesh() {
+            let mut e = entity("mesh".into(), stamp_ns);
+            e.triangles.push(triangle_list(&m.vertices, &m.indices));
+            entities.push(e);
+        }
+        return vec![fg::SceneUpdate {
+            deletions: delete_all(stamp_ns),
+            entities,
+        }];
     }
+    let (blocks, reset) = match scope {
+        MeshScope::All => (surface.all_blocks(), true),
+        MeshScope::LastChange => surface.last_changes(),
+    };
+    let mut out = vec![fg::SceneUpdate {
+        deletions: if reset {
+            delete_all(stamp_ns)
+        } else {
+            Vec::new()
+        },
+        entities: Vec::new(),
+    }];
+    let mut size = prost::Message::encoded_len(&out[0]);
+    for b in blocks {
+        let id = block_entity_id(b.index);
+        let (entity, deletion) = if b.indices.is_empty() {
+            let d = fg::SceneEntityDeletion {
+                timestamp: timestamp(stamp_ns),
+                r#type: fg::scene_entity_deletion::Type::MatchingId as i32,
+                id,
+            };
+            (None, Some(d))
+        } else {
+            let mut e = entity(id, stamp_ns);
+            e.triangles.push(triangle_list(b.vertices, b.indices));
+            (Some(e), None)
+        };
+        let n = entity.as_ref().map_or(0, prost::Message::encoded_len)
+            + deletion.as_ref().map_or(0, prost::Message::encoded_len)
+            + 6;
+        let last = out.last_mut().expect("one message");
+        if size + n > max_bytes && !(last.entities.is_empty() && last.deletions.is_empty()) {
+            out.push(fg::SceneUpdate::default());
+            size = 0;
+        }
+        size += n;
+        let last = out.last_mut().expect("one message");
+        last.entities.extend(entity);
+        last.deletions.extend(deletion);
+    }
+    out
 }
 
 fn field(
@@ -560,32 +638,48 @@ impl Emitter {
         let out = due_now
             .into_iter()
             .filter(|c| wanted(*c))
-            .filter_map(|c| self.snapshot(c, log_time_ns))
+            .flat_map(|c| self.encode(c, log_time_ns, MeshScope::LastChange))
             .collect();
         (out, bad)
     }
 
-    /// The current message of `channel` (what a client subscribing now is sent), stamped
-    /// `log_time_ns`; None while the view has nothing for it.
-    pub fn snapshot(&self, channel: Channel, log_time_ns: u64) -> Option<Emitted> {
+    /// The current messages of `channel` (what a client subscribing now is sent), stamped
+    /// `log_time_ns`; empty while the view has nothing for it. One message, except for a mesh
+    /// kept by blocks that is larger than the mesh message bound.
+    pub fn snapshot(&self, channel: Channel, log_time_ns: u64) -> Vec<Emitted> {
+        self.encode(channel, log_time_ns, MeshScope::All)
+    }
+
+    fn encode(&self, channel: Channel, log_time_ns: u64, scope: MeshScope) -> Vec<Emitted> {
         let stamp = log_time_ns as i64;
         let v = &self.view;
         let data = match channel {
-            Channel::SceneBoxes => boxes_update(v.boxes(), stamp, false).encode_to_vec(),
-            Channel::GtBoxes => boxes_update(v.gt_boxes(), stamp, true).encode_to_vec(),
-            Channel::Trajectory => trajectory_update(v, stamp).encode_to_vec(),
-            Channel::Frustum => frustum_update(v, stamp).encode_to_vec(),
-            Channel::Mesh => mesh_update(v, stamp).encode_to_vec(),
-            Channel::Occupancy => voxel_grid(v)?.encode_to_vec(),
-            Channel::Points => point_cloud(v, stamp).encode_to_vec(),
-            Channel::Image => compressed_image(v)?.encode_to_vec(),
-            Channel::Transforms => frame_transforms(v)?.encode_to_vec(),
+            Channel::Mesh => {
+                return mesh_updates(v, stamp, scope, self.opts.max_mesh_message_bytes)
+                    .into_iter()
+                    .map(|u| Emitted {
+                        channel,
+                        log_time_ns,
+                        data: u.encode_to_vec(),
+                    })
+                    .collect();
+            }
+            Channel::SceneBoxes => Some(boxes_update(v.boxes(), stamp, false).encode_to_vec()),
+            Channel::GtBoxes => Some(boxes_update(v.gt_boxes(), stamp, true).encode_to_vec()),
+            Channel::Trajectory => Some(trajectory_update(v, stamp).encode_to_vec()),
+            Channel::Frustum => Some(frustum_update(v, stamp).encode_to_vec()),
+            Channel::Occupancy => voxel_grid(v).map(|m| m.encode_to_vec()),
+            Channel::Points => Some(point_cloud(v, stamp).encode_to_vec()),
+            Channel::Image => compressed_image(v).map(|m| m.encode_to_vec()),
+            Channel::Transforms => frame_transforms(v).map(|m| m.encode_to_vec()),
         };
-        Some(Emitted {
+        data.map(|data| Emitted {
             channel,
             log_time_ns,
             data,
         })
+        .into_iter()
+        .collect()
     }
 
     /// The accumulating channels not sent since they last changed (call at the end of a stream).
@@ -699,5 +793,120 @@ mod tests {
             assert!(!s.data.is_empty());
             assert_eq!(Channel::from_topic(c.topic()), Some(c));
         }
+    }
+
+    fn mesh_block(x: i32, tris: usize) -> v1::MeshBlock {
+        v1::MeshBlock {
+            x,
+            y: 0,
+            z: 1,
+            vertices: (0..tris * 9).map(|i| (i % 7) as f32 * 0.1).collect(),
+            indices: (0..tris as u32 * 3).collect(),
+        }
+    }
+
+    fn mesh_update(update: u64, blocks: Vec<v1::MeshBlock>, full: bool) -> ViewInput {
+        ViewInput::MeshBlocks(v1::MeshUpdate {
+            blocks,
+            update,
+            part: 0,
+            parts: 1,
+            full,
+            source: "occupancy".into(),
+            ..Default::default()
+        })
+    }
+
+    #[test]
+    fn mesh_blocks_become_bounded_entity_updates() {
+        let mut e = Emitter::new(EmitOptions {
+            max_mesh_message_bytes: 20_000,
+            ..Default::default()
+        });
+        // A full first update of 30 blocks: split under the bound, everything deleted first.
+        let blocks: Vec<v1::MeshBlock> = (0..30).map(|x| mesh_block(x, 40)).collect();
+        let (out, bad) = e.apply(mesh_update(1, blocks, true), 1_000, 0);
+        assert!(bad.is_empty());
+        assert!(out.len() > 3, "{} messages", out.len());
+        let mut ids = Vec::new();
+        for (k, m) in out.iter().enumerate() {
+            assert_eq!(m.channel, Channel::Mesh);
+            assert!(
+                m.data.len() <= 20_000,
+                "message {k}: {} bytes",
+                m.data.len()
+            );
+            let u = fg::SceneUpdate::decode(m.data.as_slice()).unwrap();
+            let all = fg::scene_entity_deletion::Type::All as i32;
+            assert_eq!(u.deletions.iter().any(|d| d.r#type == all), k == 0);
+            ids.extend(u.entities.iter().map(|x| x.id.clone()));
+        }
+        assert_eq!(ids.len(), 30);
+        assert_eq!(ids[3], "mesh/3/0/1");
+        assert_eq!(e.view().mesh_triangles(), 30 * 40);
+        // A change: one block replaced, one removed, nothing else sent.
+        let removed = v1::MeshBlock {
+            x: 4,
+            y: 0,
+            z: 1,
+            ..Default::default()
+        };
+        let (out, _) = e.apply(
+            mesh_update(2, vec![mesh_block(2, 5), removed], false),
+            2_000,
+            0,
+        );
+        assert_eq!(out.len(), 1);
+        let u = fg::SceneUpdate::decode(out[0].data.as_slice()).unwrap();
+        assert_eq!(u.entities.len(), 1);
+        assert_eq!(u.entities[0].id, "mesh/2/0/1");
+        assert_eq!(u.entities[0].triangles[0].indices.len(), 15);
+        assert_eq!(u.deletions.len(), 1);
+        assert_eq!(u.deletions[0].id, "mesh/4/0/1");
+        assert_eq!(
+            u.deletions[0].r#type,
+            fg::scene_entity_deletion::Type::MatchingId as i32
+        );
+        assert_eq!(e.view().mesh_triangles(), 28 * 40 + 5);
+        // A late subscriber gets every block.
+        let snap = e.snapshot(Channel::Mesh, 3_000);
+        let n: usize = snap
+            .iter()
+            .map(|m| {
+                fg::SceneUpdate::decode(m.data.as_slice())
+                    .unwrap()
+                    .entities
+                    .len()
+            })
+            .sum();
+        assert_eq!(n, 29);
+        // Once blocks drive the surface, a whole scene/mesh is not drawn on top of them.
+        let whole = ViewInput::Mesh(v1::Mesh {
+            vertices: vec![0., 0., 0., 1., 0., 0., 0., 1., 0.],
+            indices: vec![0, 1, 2],
+            ..Default::default()
+        });
+        let (out, bad) = e.apply(whole, 4_000, 0);
+        assert!(out.is_empty() && bad.is_empty());
+        assert_eq!(e.view().mesh_triangles(), 28 * 40 + 5);
+    }
+
+    #[test]
+    fn a_missing_block_message_marks_the_surface_stale() {
+        let mut e = Emitter::new(EmitOptions::default());
+        e.apply(mesh_update(1, vec![mesh_block(0, 1)], true), 0, 0);
+        e.apply(mesh_update(2, vec![mesh_block(1, 1)], false), 0, 0);
+        assert!(!e.view().surface().is_stale());
+        e.apply(mesh_update(4, vec![mesh_block(2, 1)], false), 0, 0);
+        assert!(e.view().surface().is_stale(), "update 3 never came");
+        e.apply(mesh_update(5, vec![mesh_block(2, 1)], true), 0, 0);
+        assert!(!e.view().surface().is_stale(), "a full update mends it");
+        // A malformed block message is rejected whole.
+        let mut bad = mesh_block(7, 1);
+        bad.indices[0] = 99;
+        let (_, why) = e.apply(mesh_update(6, vec![bad], false), 0, 0);
+        assert_eq!(why.len(), 1);
+        assert!(why[0].contains("mesh block (7, 0, 1)"), "{}", why[0]);
+        assert_eq!(e.view().surface().num_blocks(), 1);
     }
 }

@@ -11,6 +11,7 @@ use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::sync::Arc;
 
 use egovox_geom::{CameraCalibration, Se3, VoxelGridSpec};
+use egovox_proto::mesh::{BlockIndex, MeshBlockSet};
 use egovox_proto::{taxonomy, v1};
 use nalgebra::{Point3, Vector2, Vector3};
 
@@ -79,6 +80,169 @@ pub struct MeshView {
 impl MeshView {
     pub fn triangles(&self) -> usize {
         self.indices.len() / 3
+    }
+}
+
+/// The fused surface as the view keeps it: blocks from `scene/mesh/blocks` (with normals and the
+/// view version at which each last changed), or, for streams without blocks, the latest whole
+/// `scene/mesh`.
+#[derive(Debug, Default)]
+pub struct Surface {
+    blocks: MeshBlockSet,
+    /// Unit normal per vertex of each block (normals of the block's own triangles).
+    normals: BTreeMap<BlockIndex, Vec<f32>>,
+    /// Mesh version at which each block (present or removed) last changed.
+    changed_at: BTreeMap<BlockIndex, u64>,
+    /// The blocks changed by the last update, and whether it replaced everything.
+    last_changes: Vec<BlockIndex>,
+    last_full: bool,
+    /// Mesh version of the last full update.
+    full_at: u64,
+    from_blocks: bool,
+    whole: Option<Arc<MeshView>>,
+    /// (update, part, parts) of the last block message applied.
+    last_part: Option<(u64, u32, u32)>,
+    /// A block message went missing since the last full update: the blocks may be out of date.
+    stale: bool,
+}
+
+/// One block of the surface, for drawing.
+#[derive(Debug, Clone, Copy)]
+pub struct BlockView<'a> {
+    pub index: BlockIndex,
+    /// x,y,z per vertex; empty when the block was removed.
+    pub vertices: &'a [f32],
+    pub normals: &'a [f32],
+    pub indices: &'a [u32],
+}
+
+impl Surface {
+    /// Notes whether `u` follows the last message applied without a gap.
+    fn check_sequence(&mut self, u: &v1::MeshUpdate) {
+        let follows = match self.last_part {
+            _ if u.full && u.part == 0 => true,
+            None => false,
+            Some((update, part, parts)) => {
+                (u.update == update && u.part == part + 1)
+                    || (u.update == update + 1 && u.part == 0 && part + 1 == parts)
+            }
+        };
+        if u.full && u.part == 0 {
+            self.stale = false;
+        } else if !follows {
+            self.stale = true;
+        }
+        self.last_part = Some((u.update, u.part, u.parts));
+    }
+
+    /// Whether a block message went missing since the last full update (ask the fuser's
+    /// queryable for the whole surface).
+    pub fn is_stale(&self) -> bool {
+        self.stale
+    }
+
+    fn note_changes(&mut self, changed: Vec<BlockIndex>, full: bool, version: u64) {
+        self.from_blocks = true;
+        self.whole = None;
+        if full {
+            self.changed_at.clear();
+            self.normals.clear();
+            self.full_at = version;
+        }
+        for k in &changed {
+            self.changed_at.insert(*k, version);
+            match self.blocks.block(k) {
+                Some(b) => {
+                    self.normals
+                        .insert(*k, vertex_normals(&b.vertices, &b.indices));
+                }
+                None => {
+                    self.normals.remove(k);
+                }
+            }
+        }
+        self.last_changes = changed;
+        self.last_full = full;
+    }
+
+    /// Whether block updates drive the surface.
+    pub fn from_blocks(&self) -> bool {
+        self.from_blocks
+    }
+
+    /// Triangles of the surface.
+    pub fn triangles(&self) -> usize {
+        if self.from_blocks {
+            self.blocks.num_triangles()
+        } else {
+            self.whole.as_ref().map_or(0, |m| m.triangles())
+        }
+    }
+
+    /// Blocks holding surface.
+    pub fn num_blocks(&self) -> usize {
+        self.blocks.len()
+    }
+
+    fn view_of(&self, k: BlockIndex) -> BlockView<'_> {
+        match (self.blocks.block(&k), self.normals.get(&k)) {
+            (Some(b), Some(n)) => BlockView {
+                index: k,
+                vertices: &b.vertices,
+                normals: n,
+                indices: &b.indices,
+            },
+            _ => BlockView {
+                index: k,
+                vertices: &[],
+                normals: &[],
+                indices: &[],
+            },
+        }
+    }
+
+    /// The blocks the last update changed (removed ones empty), and whether it was full.
+    pub fn last_changes(&self) -> (Vec<BlockView<'_>>, bool) {
+        let v = self.last_changes.iter().map(|k| self.view_of(*k)).collect();
+        (v, self.last_full)
+    }
+
+    /// Every block holding surface.
+    pub fn all_blocks(&self) -> Vec<BlockView<'_>> {
+        self.blocks
+            .blocks()
+            .map(|(k, _)| self.view_of(*k))
+            .collect()
+    }
+
+    /// The blocks changed after mesh version `since` (removed ones empty), and whether the
+    /// receiver must drop what it holds first (a full update came after `since`).
+    pub fn changed_since(&self, since: u64) -> (Vec<BlockView<'_>>, bool) {
+        let reset = since < self.full_at;
+        let v = self
+            .changed_at
+            .iter()
+            .filter(|(_, v)| reset || **v > since)
+            .map(|(k, _)| self.view_of(*k))
+            .filter(|b| !(reset && b.indices.is_empty()))
+            .collect();
+        (v, reset)
+    }
+
+    /// The whole surface as one mesh.
+    pub fn whole(&self) -> Option<Arc<MeshView>> {
+        if !self.from_blocks {
+            return self.whole.clone();
+        }
+        let (vertices, indices) = self.blocks.joined();
+        let normals = self.normals.values().flatten().copied().collect();
+        Some(Arc::new(MeshView {
+            stamp_ns: self.blocks.stamp_ns(),
+            vertices,
+            normals,
+            indices,
+            source: self.blocks.source().to_string(),
+        }))
     }
 }
 
@@ -178,8 +342,10 @@ pub enum ViewInput {
     GtBoxes(v1::Boxes),
     /// `pred/obbs`: one per snippet (counted, timed; the tracked scene is what is drawn)
     PredBoxes(v1::Boxes),
-    /// `scene/mesh`
+    /// `scene/mesh`: the whole surface (drawn only while no block update came)
     Mesh(v1::Mesh),
+    /// `scene/mesh/blocks`: changed blocks of the surface
+    MeshBlocks(v1::MeshUpdate),
     /// `pred/occupancy`
     Occupancy(v1::Volume),
     /// `eval/metrics`
@@ -200,6 +366,7 @@ impl ViewInput {
             ["gt", "obbs"] => v1::Boxes::decode(payload).map(Self::GtBoxes),
             ["pred", "obbs"] => v1::Boxes::decode(payload).map(Self::PredBoxes),
             ["scene", "mesh"] => v1::Mesh::decode(payload).map(Self::Mesh),
+            ["scene", "mesh", "blocks"] => v1::MeshUpdate::decode(payload).map(Self::MeshBlocks),
             ["pred", "occupancy"] => v1::Volume::decode(payload).map(Self::Occupancy),
             ["eval", "metrics"] => v1::Metrics::decode(payload).map(Self::Metrics),
             ["stats", _] => v1::NodeStatus::decode(payload).map(Self::Status),
@@ -234,7 +401,7 @@ pub struct SceneView {
     gt: Vec<BoxView>,
     trajectory: Vec<[f64; 3]>,
     cameras: BTreeMap<String, CameraView>,
-    mesh: Option<Arc<MeshView>>,
+    surface: Surface,
     occupancy: Option<Arc<OccupancyView>>,
     points: PointStore,
     image: Option<ImageView>,
@@ -440,7 +607,18 @@ impl SceneView {
                 (Changed::Snippet, Vec::new())
             }
             ViewInput::Mesh(m) => match self.apply_mesh(&m) {
-                Ok(()) => (Changed::Mesh, Vec::new()),
+                Ok(true) => (Changed::Mesh, Vec::new()),
+                Ok(false) => (Changed::Nothing, Vec::new()),
+                Err(e) => (Changed::Nothing, vec![e]),
+            },
+            ViewInput::MeshBlocks(u) => match self.surface.blocks.apply(&u) {
+                Ok(changed) => {
+                    self.surface.check_sequence(&u);
+                    self.versions.mesh += 1;
+                    self.surface
+                        .note_changes(changed, u.full && u.part == 0, self.versions.mesh);
+                    (Changed::Mesh, Vec::new())
+                }
                 Err(e) => (Changed::Nothing, vec![e]),
             },
             ViewInput::Occupancy(v) => match self.apply_occupancy(&v) {
@@ -613,7 +791,8 @@ impl SceneView {
         Ok(())
     }
 
-    fn apply_mesh(&mut self, m: &v1::Mesh) -> Result<(), String> {
+    /// A whole mesh: kept unless block updates drive the surface (then ignored, Ok(false)).
+    fn apply_mesh(&mut self, m: &v1::Mesh) -> Result<bool, String> {
         if !m.vertices.len().is_multiple_of(3) {
             return Err(format!("mesh with {} vertex coordinates", m.vertices.len()));
         }
@@ -627,13 +806,16 @@ impl SceneView {
         if m.vertices.iter().any(|v| !v.is_finite()) {
             return Err("mesh with non-finite vertices".into());
         }
+        if self.surface.from_blocks {
+            return Ok(false);
+        }
         let normals =
             if m.normals.len() == m.vertices.len() && m.normals.iter().all(|v| v.is_finite()) {
                 m.normals.clone()
             } else {
                 vertex_normals(&m.vertices, &m.indices)
             };
-        self.mesh = Some(Arc::new(MeshView {
+        self.surface.whole = Some(Arc::new(MeshView {
             stamp_ns: m.header.as_ref().map_or(0, |h| h.stamp_ns),
             vertices: m.vertices.clone(),
             normals,
@@ -641,7 +823,7 @@ impl SceneView {
             source: m.source.clone(),
         }));
         self.versions.mesh += 1;
-        Ok(())
+        Ok(true)
     }
 
     fn apply_occupancy(&mut self, v: &v1::Volume) -> Result<(), String> {
@@ -709,8 +891,21 @@ impl SceneView {
     pub fn rgb_camera(&self) -> Option<&CameraView> {
         self.cameras.get("rgb")
     }
-    pub fn mesh(&self) -> Option<&Arc<MeshView>> {
-        self.mesh.as_ref()
+    /// The whole surface as one mesh (the blocks joined, with their normals), None before any.
+    pub fn mesh(&self) -> Option<Arc<MeshView>> {
+        self.surface.whole()
+    }
+    /// The surface by blocks.
+    pub fn surface(&self) -> &Surface {
+        &self.surface
+    }
+    /// Forgets that a block message went missing (after asking for the whole surface).
+    pub fn clear_mesh_stale(&mut self) {
+        self.surface.stale = false;
+    }
+    /// Triangles of the surface.
+    pub fn mesh_triangles(&self) -> usize {
+        self.surface.triangles()
     }
     pub fn occupancy(&self) -> Option<&Arc<OccupancyView>> {
         self.occupancy.as_ref()

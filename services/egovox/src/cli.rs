@@ -344,9 +344,12 @@ pub struct FuserArgs {
     /// TSDF truncation (m).
     #[arg(long, default_value_t = 0.12)]
     pub truncation_m: f64,
-    /// Publish a mesh after this many fused inputs.
+    /// Publish the changed mesh blocks after this many fused inputs.
     #[arg(long, default_value_t = 10)]
     pub mesh_every: u64,
+    /// Largest scene/mesh/blocks message (bytes); bigger updates go in several.
+    #[arg(long, default_value_t = egovox_fuser::DEFAULT_MAX_MESSAGE_BYTES)]
+    pub max_mesh_message_bytes: usize,
     /// Write the final mesh as binary PLY here.
     #[arg(long)]
     pub out_ply: Option<PathBuf>,

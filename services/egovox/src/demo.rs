@@ -776,7 +776,7 @@ fn write_surface(
         .with_context(|| format!("cannot write {}", path.display()))?;
     say!(
         quiet,
-        "  surface ({}): {} inputs fused, {} rejected; mesh {} vertices, {} triangles, {:.1} m^2; grid {:.1} MB; written to {}",
+        "  surface ({}): {} inputs fused, {} rejected; mesh {} vertices, {} triangles, {:.1} m^2; grid {:.1} MB; {} block updates in {} messages, {:.1} MB, largest {:.2} MB (whole mesh {:.1} MB); written to {}",
         match args.surface {
             SurfaceArg::Occupancy => "occupancy fusion",
             _ => "GT-depth TSDF",
@@ -787,6 +787,11 @@ fn write_surface(
         f.mesh.triangles.len(),
         f.mesh.area(),
         f.grid_bytes as f64 / 1e6,
+        f.meshes_published,
+        f.mesh_messages,
+        f.mesh_bytes as f64 / 1e6,
+        f.max_mesh_message_bytes as f64 / 1e6,
+        f.full_mesh_bytes as f64 / 1e6,
         path.display()
     );
     Ok(())

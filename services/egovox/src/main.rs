@@ -401,6 +401,7 @@ async fn run_node(node: NodeCommand) -> anyhow::Result<()> {
                     ..Default::default()
                 },
                 mesh_every: a.mesh_every,
+                max_message_bytes: a.max_mesh_message_bytes,
                 stop_on_eos: a.stop_on_eos,
                 upstream: a.follow.clone(),
             };

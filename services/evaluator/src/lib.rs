@@ -1,7 +1,8 @@
 //! Evaluator node: the EFM3D metrics of the live outputs against the recording's ground truth.
 //!
 //! Inputs: `gt/obbs` (the scene's GT boxes), `pred/obbs` (each snippet's detections with the grid
-//! they were predicted in), `scene/obbs` (the tracked scene), `gt/mesh` and `scene/mesh`.
+//! they were predicted in), `scene/obbs` (the tracked scene), `gt/mesh` and `scene/mesh` (or, when
+//! no whole mesh followed them, the blocks of `scene/mesh/blocks`).
 //! Snippet level (EFM3D's protocol): each snippet's detections against the GT boxes visible in
 //! any frame of the snippet (`gt/visible`, per frame time) whose centre lies inside the
 //! snippet's voxel grid, pooled over snippets; a stream without `gt/visible` falls back to every
@@ -77,6 +78,7 @@ enum In {
     Scene(v1::Boxes),
     GtMesh(v1::Mesh),
     SceneMesh(v1::Mesh),
+    SceneMeshBlocks(v1::MeshUpdate),
 }
 
 /// A box of a message: the box, its class, its score and its instance id.
@@ -132,7 +134,14 @@ pub async fn run(ctx: NodeContext, cfg: EvaluatorConfig) -> anyhow::Result<Evalu
     inbox.subscribe(topics::SCENE_OBBS, In::Scene).await?;
     inbox.subscribe(topics::GT_MESH, In::GtMesh).await?;
     inbox.subscribe(topics::SCENE_MESH, In::SceneMesh).await?;
+    inbox
+        .subscribe(topics::SCENE_MESH_BLOCKS, In::SceneMeshBlocks)
+        .await?;
     ctx.announce().await?;
+    // The surface from block updates, used when no whole mesh came after them (a live stream
+    // stopped before the fuser's final scene/mesh).
+    let mut blocks = egovox_proto::mesh::MeshBlockSet::new();
+    let mut blocks_newer = false;
 
     let mut st = StreamingEvaluation::new(DetectionEvalConfig::default());
     let mut summary = EvaluatorSummary::default();
@@ -229,10 +238,23 @@ pub async fn run(ctx: NodeContext, cfg: EvaluatorConfig) -> anyhow::Result<Evalu
                     continue;
                 }
                 match mesh_of(&m, "scene/mesh") {
-                    Ok(t) => st.set_scene_mesh(t),
+                    Ok(t) => {
+                        st.set_scene_mesh(t);
+                        blocks_newer = false;
+                    }
                     Err(e) => reject(&e),
                 }
             }
+            In::SceneMeshBlocks(u) => match blocks.apply(&u) {
+                Ok(_) => blocks_newer = true,
+                Err(e) => reject(&e),
+            },
+        }
+    }
+    if blocks_newer && !blocks.is_empty() {
+        match mesh_of(&blocks.to_mesh(None), "scene/mesh/blocks") {
+            Ok(t) => st.set_scene_mesh(t),
+            Err(e) => tracing::warn!(error = %e, "the block surface is not a mesh"),
         }
     }
 

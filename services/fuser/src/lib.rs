@@ -1,21 +1,28 @@
-//! Fuser node: one global surface for the whole stream, published on `scene/mesh`.
+//! Fuser node: one global surface for the whole stream.
 //!
 //! Source `occupancy` (default) fuses every local occupancy volume of `pred/occupancy` into a
 //! block-sparse global grid with the released EVL update rule; source `gt-depth` integrates the
 //! ground-truth depth frames of `gt/depth/{stream}` into a TSDF (the paper's GT-depth surface
-//! baseline). Every `mesh_every` inputs, at the end of the stream, and for the `scene/mesh`
-//! queryable (the latest mesh, so a late viewer gets it at once), marching cubes turns the grid
-//! into a mesh. Malformed inputs are rejected and counted; the grid keeps what it fused. This crate
-//! holds no fusion math.
+//! baseline). Every `mesh_every` inputs marching cubes re-extracts the 8^3 blocks the fused inputs
+//! changed, and the blocks whose surface differs go out on `scene/mesh/blocks`
+//! (`egovox.v1.MeshUpdate`, split so that no message exceeds `max_message_bytes`); the first update
+//! is `full`. At the end of the stream the whole surface also goes out once on `scene/mesh`, welded
+//! into one mesh. Queryables give a late subscriber the current surface at once: `scene/mesh/blocks`
+//! (every block, `full`) and `scene/mesh` (one mesh). Malformed inputs are rejected and counted;
+//! the grid keeps what it fused. This crate holds no fusion math.
 
 use std::sync::{Arc, Mutex};
 
 use anyhow::Context;
 use egovox_bus::{Input, NodeContext};
 use egovox_geom::{CameraCalibration, VoxelGridSpec};
-use egovox_proto::{depth::decode_depth_mm, volume::decode_volume_f32};
+use egovox_proto::mesh::{BlockIndex, MeshBlockSet, UpdateInfo, split_update};
+use egovox_proto::{Message, depth::decode_depth_mm, volume::decode_volume_f32};
 use egovox_proto::{topics, v1};
-use egovox_scene::{DepthKind, Mesh, OccupancyConfig, OccupancyFusion, TsdfConfig, TsdfFusion};
+use egovox_scene::{
+    BLOCK_SIDE, BlockKey, DepthKind, IncrementalMesher, Mesh, OccupancyConfig, OccupancyFusion,
+    TsdfConfig, TsdfFusion,
+};
 
 /// What the fuser fuses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -44,8 +51,10 @@ pub struct FuserConfig {
     pub depth_stream: String,
     pub occupancy: OccupancyConfig,
     pub tsdf: TsdfConfig,
-    /// Publish a mesh after this many fused inputs.
+    /// Publish the changed mesh blocks after this many fused inputs.
     pub mesh_every: u64,
+    /// Largest `scene/mesh/blocks` message (encoded bytes); bigger updates are split.
+    pub max_message_bytes: usize,
     /// Return at the end of the replayed stream.
     pub stop_on_eos: bool,
     /// The node whose relayed clock paces this one (the occupancy node), or the replayer's.
@@ -60,18 +69,31 @@ impl Default for FuserConfig {
             occupancy: OccupancyConfig::default(),
             tsdf: TsdfConfig::default(),
             mesh_every: 10,
+            max_message_bytes: DEFAULT_MAX_MESSAGE_BYTES,
             stop_on_eos: false,
             upstream: None,
         }
     }
 }
 
+/// Default bound of a `scene/mesh/blocks` message: 1 MiB.
+pub const DEFAULT_MAX_MESSAGE_BYTES: usize = 1 << 20;
+
 /// What the fuser did, returned when it stops.
 #[derive(Debug, Clone, Default)]
 pub struct FuserSummary {
     pub fused: u64,
     pub rejected: u64,
+    /// Mesh updates sent on `scene/mesh/blocks` (one update may take several messages).
     pub meshes_published: u64,
+    /// `scene/mesh/blocks` messages and their encoded bytes, and the largest one.
+    pub mesh_messages: u64,
+    pub mesh_bytes: u64,
+    pub max_mesh_message_bytes: u64,
+    /// Blocks sent over all updates (replaced or removed).
+    pub blocks_sent: u64,
+    /// Bytes of the whole mesh on `scene/mesh` at the end.
+    pub full_mesh_bytes: u64,
     /// Global grid memory at the end (bytes).
     pub grid_bytes: usize,
     /// The final mesh (also published last).
@@ -84,11 +106,33 @@ enum Fusion {
 }
 
 impl Fusion {
-    fn mesh(&self) -> Mesh {
+    fn mesher(&self) -> IncrementalMesher {
+        IncrementalMesher::new(match self {
+            Fusion::Occupancy(f) => f.mesh_params(),
+            Fusion::Tsdf(f) => f.mesh_params(),
+        })
+    }
+
+    /// Re-extracts the blocks changed since the last call; the keys whose surface changed.
+    fn update_mesh(&mut self, mesher: &mut IncrementalMesher) -> Vec<BlockKey> {
         match self {
-            Fusion::Occupancy(f) => f.mesh(),
-            Fusion::Tsdf(f) => f.mesh(),
+            Fusion::Occupancy(f) => {
+                mesher.mark_changed(f.take_touched());
+                mesher.update(f.grid())
+            }
+            Fusion::Tsdf(f) => {
+                mesher.mark_changed(f.take_touched());
+                mesher.update(f.grid())
+            }
         }
+    }
+
+    fn block_m(&self) -> f64 {
+        let voxel = match self {
+            Fusion::Occupancy(f) => f.grid().voxel_m(),
+            Fusion::Tsdf(f) => f.grid().voxel_m(),
+        };
+        voxel * BLOCK_SIDE as f64
     }
 
     fn grid_bytes(&self) -> usize {
@@ -184,13 +228,28 @@ pub async fn run(ctx: NodeContext, cfg: FuserConfig) -> anyhow::Result<FuserSumm
         }
     };
     let label = cfg.source.label();
-    let publisher = ctx.publisher::<v1::Mesh>(topics::SCENE_MESH).await?;
-    let latest = Arc::new(Mutex::new(mesh_message(&Mesh::default(), label, 0, 0)));
-    let served = latest.clone();
-    let _queryable = ctx
+    let blocks_out = ctx
+        .publisher::<v1::MeshUpdate>(topics::SCENE_MESH_BLOCKS)
+        .await?;
+    let mesh_out = ctx.publisher::<v1::Mesh>(topics::SCENE_MESH).await?;
+    // The surface as sent, for the queryables.
+    let sent: Arc<Mutex<SentSurface>> = Arc::default();
+    let served = sent.clone();
+    let _mesh_queryable = ctx
         .bus()
         .serve::<v1::SceneQuery, v1::Mesh>(topics::SCENE_MESH, move |_| {
-            served.lock().unwrap_or_else(|e| e.into_inner()).clone()
+            let s = served.lock().unwrap_or_else(|e| e.into_inner());
+            s.set.to_mesh(s.header.clone())
+        })
+        .await?;
+    let served = sent.clone();
+    let _blocks_queryable = ctx
+        .bus()
+        .serve::<v1::SceneQuery, v1::MeshUpdate>(topics::SCENE_MESH_BLOCKS, move |_| {
+            served
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .full_update()
         })
         .await?;
 
@@ -208,10 +267,14 @@ pub async fn run(ctx: NodeContext, cfg: FuserConfig) -> anyhow::Result<FuserSumm
     };
     inbox.relay_clock().await?;
     ctx.announce().await?;
-    let out = MeshOutput {
-        publisher,
-        latest,
+    let mut out = MeshOutput {
+        blocks_out,
+        mesh_out,
+        sent,
         label,
+        mesher: fusion.mesher(),
+        block_m: fusion.block_m(),
+        max_bytes: cfg.max_message_bytes.max(1),
     };
 
     let mut summary = FuserSummary::default();
@@ -244,12 +307,13 @@ pub async fn run(ctx: NodeContext, cfg: FuserConfig) -> anyhow::Result<FuserSumm
         since_mesh += 1;
         if since_mesh >= cfg.mesh_every.max(1) {
             since_mesh = 0;
-            out.publish(&fusion, last_stamp, last_log, &mut summary)
+            out.publish_blocks(&mut fusion, last_stamp, last_log, &mut summary)
                 .await?;
         }
     }
-    out.publish(&fusion, last_stamp, last_log, &mut summary)
+    out.publish_blocks(&mut fusion, last_stamp, last_log, &mut summary)
         .await?;
+    out.publish_mesh(last_stamp, last_log, &mut summary).await?;
     summary.grid_bytes = fusion.grid_bytes();
     // the end of stream goes on to the nodes that follow this one after the final outputs
     inbox.finish().await;
@@ -257,26 +321,130 @@ pub async fn run(ctx: NodeContext, cfg: FuserConfig) -> anyhow::Result<FuserSumm
     Ok(summary)
 }
 
-/// Publishes meshes of the fusion and keeps the latest for the queryable.
+/// The blocks as last sent, and the header they went with.
+#[derive(Default)]
+struct SentSurface {
+    set: MeshBlockSet,
+    header: Option<v1::Header>,
+    info: UpdateInfo,
+}
+
+impl SentSurface {
+    /// Every block in one `full` update (the blocks queryable's reply).
+    fn full_update(&self) -> v1::MeshUpdate {
+        let blocks = self
+            .set
+            .blocks()
+            .map(|(k, b)| block_message(*k, &b.vertices, &b.indices));
+        v1::MeshUpdate {
+            header: self.header.clone(),
+            blocks: blocks.collect(),
+            source: self.info.source.clone(),
+            block_m: self.info.block_m,
+            update: self.info.update,
+            part: 0,
+            parts: 1,
+            full: true,
+            total_blocks: self.set.len() as u64,
+            total_triangles: self.set.num_triangles() as u64,
+        }
+    }
+}
+
+fn block_message(key: BlockIndex, vertices: &[f32], indices: &[u32]) -> v1::MeshBlock {
+    v1::MeshBlock {
+        x: key[0],
+        y: key[1],
+        z: key[2],
+        vertices: vertices.to_vec(),
+        indices: indices.to_vec(),
+    }
+}
+
+/// Extracts the changed blocks and publishes them; the whole mesh at the end.
 struct MeshOutput {
-    publisher: egovox_bus::Publisher<v1::Mesh>,
-    latest: Arc<Mutex<v1::Mesh>>,
+    blocks_out: egovox_bus::Publisher<v1::MeshUpdate>,
+    mesh_out: egovox_bus::Publisher<v1::Mesh>,
+    sent: Arc<Mutex<SentSurface>>,
     label: &'static str,
+    mesher: IncrementalMesher,
+    block_m: f64,
+    max_bytes: usize,
 }
 
 impl MeshOutput {
-    async fn publish(
-        &self,
-        fusion: &Fusion,
+    async fn publish_blocks(
+        &mut self,
+        fusion: &mut Fusion,
         stamp_ns: i64,
         log_ns: u64,
         summary: &mut FuserSummary,
     ) -> anyhow::Result<()> {
-        let mesh = fusion.mesh();
+        let changed = fusion.update_mesh(&mut self.mesher);
+        let first = summary.meshes_published == 0;
+        if changed.is_empty() && !first {
+            return Ok(());
+        }
         summary.meshes_published += 1;
+        let blocks: Vec<v1::MeshBlock> = changed
+            .iter()
+            .map(|k| {
+                let key = [k.x, k.y, k.z];
+                match self.mesher.block(k) {
+                    Some(b) => {
+                        block_message(key, b.vertices.as_flattened(), b.triangles.as_flattened())
+                    }
+                    None => block_message(key, &[], &[]),
+                }
+            })
+            .collect();
+        let header = v1::Header {
+            stamp_ns,
+            seq: summary.meshes_published,
+            recording_id: String::new(),
+        };
+        let info = UpdateInfo {
+            header: Some(header),
+            source: self.label.to_string(),
+            block_m: self.block_m,
+            update: summary.meshes_published,
+            full: first,
+            total_blocks: self.mesher.blocks().count() as u64,
+            total_triangles: self.mesher.num_triangles() as u64,
+        };
+        let parts = split_update(blocks, &info, self.max_bytes);
+        {
+            let mut sent = self.sent.lock().unwrap_or_else(|e| e.into_inner());
+            for p in &parts {
+                sent.set
+                    .apply(p)
+                    .map_err(|e| anyhow::anyhow!("own mesh update: {e}"))?;
+            }
+            sent.header.clone_from(&info.header);
+            sent.info = info;
+        }
+        summary.blocks_sent += changed.len() as u64;
+        for p in &parts {
+            let n = p.encoded_len() as u64;
+            summary.mesh_messages += 1;
+            summary.mesh_bytes += n;
+            summary.max_mesh_message_bytes = summary.max_mesh_message_bytes.max(n);
+            self.blocks_out.put(p, log_ns).await?;
+        }
+        Ok(())
+    }
+
+    /// The whole surface, welded, on `scene/mesh`.
+    async fn publish_mesh(
+        &mut self,
+        stamp_ns: i64,
+        log_ns: u64,
+        summary: &mut FuserSummary,
+    ) -> anyhow::Result<()> {
+        let mesh = self.mesher.mesh();
         let msg = mesh_message(&mesh, self.label, stamp_ns, summary.meshes_published);
-        *self.latest.lock().unwrap_or_else(|e| e.into_inner()) = msg.clone();
-        self.publisher.put(&msg, log_ns).await?;
+        summary.full_mesh_bytes = msg.encoded_len() as u64;
+        self.mesh_out.put(&msg, log_ns).await?;
         summary.mesh = mesh;
         Ok(())
     }

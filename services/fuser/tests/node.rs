@@ -1,6 +1,7 @@
 //! The fuser node on an in-process bus: GT depth of an analytic room through the TSDF source and
 //! local occupancy volumes through the occupancy source both give a mesh on the true surface,
-//! bad inputs are rejected and counted, and the queryable returns the latest mesh.
+//! bad inputs are rejected and counted, the changed blocks go out under the message bound and add
+//! up to the final mesh, and the queryables return the current surface.
 
 use std::time::Duration;
 
@@ -8,7 +9,9 @@ use egovox_bus::harness::Harness;
 use egovox_bus::{NodeContext, Pace};
 use egovox_fuser::{FuserConfig, FuserSummary, SurfaceSource, run};
 use egovox_geom::{Se3, VoxelGridSpec, aria};
+use egovox_proto::Message;
 use egovox_proto::depth::encode_depth_mm;
+use egovox_proto::mesh::MeshBlockSet;
 use egovox_proto::volume::encode_volume_f32;
 use egovox_proto::{topics, v1};
 use egovox_scene::synth::{BoxRoom, evl_voxel_frame};
@@ -61,9 +64,15 @@ async fn gt_depth_frames_fuse_into_the_room_surface() {
     let rays = CameraRays::new(&cal);
     let h = Harness::new().await.unwrap();
     let mut meshes = h.capture::<v1::Mesh>(topics::SCENE_MESH).await.unwrap();
+    let mut updates = h
+        .capture::<v1::MeshUpdate>(topics::SCENE_MESH_BLOCKS)
+        .await
+        .unwrap();
+    let bound = 64 * 1024;
     let cfg = FuserConfig {
         source: SurfaceSource::GtDepth,
         mesh_every: 4,
+        max_message_bytes: bound,
         stop_on_eos: true,
         ..FuserConfig::default()
     };
@@ -117,16 +126,46 @@ async fn gt_depth_frames_fuse_into_the_room_surface() {
     h.tick(stamp(12), true).await.unwrap();
     let summary = node.await.unwrap().unwrap();
     assert_eq!((summary.fused, summary.rejected), (12, 1));
-    assert_eq!(summary.meshes_published, 4, "after 4, 8, 12 and at the end");
+    // After 4, 8 and 12 inputs; the end adds nothing that changed.
+    assert_eq!(summary.meshes_published, 3);
     let err = mean_error(&room, &summary);
     assert!(err < 0.01, "mean vertex error {err} m");
-    let mut last = None;
-    while let Some((_, _, m)) = meshes.next(Duration::from_millis(500)).await {
-        last = Some(m.unwrap());
-    }
-    let last = last.expect("meshes published");
+    // One whole mesh, at the end.
+    let (_, _, last) = meshes.next(T).await.expect("the final mesh");
+    let last = last.unwrap();
+    assert!(meshes.next(Duration::from_millis(300)).await.is_none());
     assert_eq!(last.source, "tsdf");
     assert_eq!(last.indices.len(), summary.mesh.triangles.len() * 3);
+    assert_eq!(last.vertices.len(), summary.mesh.vertices.len() * 3);
+    // The block updates, applied in order, hold the same triangles; each message is bounded.
+    let mut set = MeshBlockSet::new();
+    let mut messages = 0;
+    let mut first_full = None;
+    while let Some((_, _, u)) = updates.next(Duration::from_millis(500)).await {
+        let u = u.unwrap();
+        first_full.get_or_insert(u.full);
+        assert!(
+            u.encoded_len() <= bound,
+            "{} bytes over {bound}",
+            u.encoded_len()
+        );
+        assert_eq!(u.source, "tsdf");
+        set.apply(&u).unwrap();
+        if u.part + 1 == u.parts {
+            assert_eq!(u.total_triangles as usize, set.num_triangles());
+            assert_eq!(u.total_blocks as usize, set.len());
+        }
+        messages += 1;
+    }
+    assert_eq!(first_full, Some(true), "the first update is full");
+    assert!(messages > 3, "{messages} messages: the updates were split");
+    assert_eq!(messages, summary.mesh_messages);
+    assert_eq!(set.num_triangles(), summary.mesh.triangles.len());
+    assert!(summary.max_mesh_message_bytes <= bound as u64);
+    // Joined without welding, the blocks repeat the vertices on their faces.
+    let (v, i) = set.joined();
+    assert!(v.len() >= last.vertices.len());
+    assert_eq!(i.len(), last.indices.len());
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -175,6 +214,17 @@ async fn occupancy_volumes_fuse_and_the_queryable_serves_the_mesh() {
     assert_eq!(replies.len(), 1);
     assert_eq!(replies[0].source, "occupancy");
     assert!(!replies[0].indices.is_empty(), "a mesh after 9 volumes");
+    let blocks: Vec<v1::MeshUpdate> = h
+        .bus()
+        .query(topics::SCENE_MESH_BLOCKS, &v1::SceneQuery {}, T)
+        .await
+        .unwrap();
+    assert_eq!(blocks.len(), 1);
+    assert!(blocks[0].full);
+    let mut set = MeshBlockSet::new();
+    set.apply(&blocks[0]).unwrap();
+    assert_eq!(set.num_triangles() * 3, replies[0].indices.len());
+    assert_eq!(blocks[0].total_triangles as usize, set.num_triangles());
     h.shutdown();
     let summary = node.await.unwrap().unwrap();
     assert_eq!((summary.fused, summary.rejected), (9, 1));

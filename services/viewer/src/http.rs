@@ -2,7 +2,7 @@
 //!
 //! GET (and HEAD) only; one request per connection (`Connection: close`); a request head larger
 //! than 16 KiB or slower than 5 s is refused. The page and its script are compiled into the
-//! binary. Routes: `/` (the page), `/viewer.js`, `/api/state`, `/api/mesh`, `/api/points`,
+//! binary. Routes: `/` (the page), `/viewer.js`, `/api/state`, `/api/mesh`, `/api/mesh/blocks?since=V`, `/api/points`,
 //! `/api/image` (latest RGB image; 404 before the first), `/healthz`.
 
 use std::sync::Arc;
@@ -112,8 +112,8 @@ async fn handle(shared: Arc<Shared>, mut stream: TcpStream) -> std::io::Result<(
                 (Some(method @ ("GET" | "HEAD")), Some(target), Some(v))
                     if v.starts_with("HTTP/1") =>
                 {
-                    let path = target.split('?').next().unwrap_or("/");
-                    (route(&shared, path), method == "HEAD")
+                    let (path, query) = target.split_once('?').unwrap_or((target, ""));
+                    (route(&shared, path, query), method == "HEAD")
                 }
                 (Some(_), Some(_), Some(v)) if v.starts_with("HTTP/1") => {
                     (Reply::error(405, "only GET and HEAD"), false)
@@ -136,7 +136,16 @@ async fn handle(shared: Arc<Shared>, mut stream: TcpStream) -> std::io::Result<(
     stream.shutdown().await
 }
 
-fn route(shared: &Shared, path: &str) -> Reply {
+/// The value of `key` in a query string (`a=1&b=2`).
+fn query_value<'a>(query: &'a str, key: &str) -> Option<&'a str> {
+    query
+        .split('&')
+        .filter_map(|kv| kv.split_once('='))
+        .find(|(k, _)| *k == key)
+        .map(|(_, v)| v)
+}
+
+fn route(shared: &Shared, path: &str, query: &str) -> Reply {
     shared
         .requests
         .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -156,6 +165,17 @@ fn route(shared: &Shared, path: &str) -> Reply {
             "application/octet-stream",
             egovox_viz::web::mesh_bytes(shared.lock().view()),
         ),
+        "/api/mesh/blocks" => match query_value(query, "since").map(str::parse::<u64>) {
+            None => Reply::ok(
+                "application/octet-stream",
+                egovox_viz::web::mesh_blocks_bytes(shared.lock().view(), 0),
+            ),
+            Some(Ok(since)) => Reply::ok(
+                "application/octet-stream",
+                egovox_viz::web::mesh_blocks_bytes(shared.lock().view(), since),
+            ),
+            Some(Err(_)) => Reply::error(400, "since must be a mesh version (an integer)"),
+        },
         "/api/points" => Reply::ok(
             "application/octet-stream",
             egovox_viz::web::points_bytes(shared.lock().view()),

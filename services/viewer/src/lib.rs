@@ -124,6 +124,8 @@ pub struct ViewerSummary {
     pub http_requests: u64,
     /// Tracked boxes in the last scene.
     pub tracks: usize,
+    /// Times a missing mesh block message made the viewer ask the fuser for the whole surface.
+    pub mesh_resyncs: u64,
 }
 
 impl std::fmt::Display for ViewerSummary {
@@ -171,6 +173,14 @@ async fn subscribe_all(inbox: &mut egovox_bus::Inbox<ViewInput>) -> anyhow::Resu
     inbox
         .subscribe_with(topics::SCENE_MESH, Queue::LatestWins(2), ViewInput::Mesh)
         .await?;
+    // Block updates are changes: every one is kept (a gap is mended from the queryable).
+    inbox
+        .subscribe_with(
+            topics::SCENE_MESH_BLOCKS,
+            Queue::Fifo,
+            ViewInput::MeshBlocks,
+        )
+        .await?;
     inbox
         .subscribe_with(
             topics::PRED_OCCUPANCY,
@@ -200,7 +210,7 @@ pub async fn run(
 ) -> anyhow::Result<ViewerSummary> {
     let emitter = Arc::new(Mutex::new(Emitter::new(EmitOptions::default())));
     let for_snapshots = emitter.clone();
-    let snapshot: ws::Snapshot = Box::new(move |channel| {
+    let snapshot: ws::Snapshot = Box::new(move |channel: egovox_viz::Channel| {
         let e = lock_emitter(&for_snapshots);
         e.snapshot(channel, e.last_log_ns())
     });
@@ -236,9 +246,11 @@ pub async fn run(
             );
         }
     }
-    if let Ok(replies) = bus
-        .query::<v1::SceneQuery, v1::Mesh>(topics::SCENE_MESH, &v1::SceneQuery {}, wait)
-        .await
+    // Without a fuser that serves blocks, the whole mesh.
+    if !resync_mesh(&ctx, &shared, &mut summary, wait).await
+        && let Ok(replies) = bus
+            .query::<v1::SceneQuery, v1::Mesh>(topics::SCENE_MESH, &v1::SceneQuery {}, wait)
+            .await
     {
         for m in replies {
             apply(
@@ -263,6 +275,15 @@ pub async fn run(
                     r.value,
                     r.log_time_ns,
                 );
+                if shared.lock().view().surface().is_stale() {
+                    summary.mesh_resyncs += 1;
+                    // Once per gap: without an answer the blocks stay as they are until the
+                    // fuser's next full update.
+                    shared.lock().view_mut().clear_mesh_stale();
+                    if !resync_mesh(&ctx, &shared, &mut summary, wait).await {
+                        tracing::warn!("a mesh block update went missing and no fuser answered");
+                    }
+                }
             }
             Input::EndOfStream(clock) => {
                 let flushed = {
@@ -290,6 +311,39 @@ pub async fn run(
     summary.tracks = shared.lock().view().boxes().len();
     ctx.close().await;
     Ok(summary)
+}
+
+/// Replaces the surface with the fuser's current one (its `scene/mesh/blocks` queryable); false
+/// when no fuser answered.
+async fn resync_mesh(
+    ctx: &NodeContext,
+    shared: &Shared,
+    summary: &mut ViewerSummary,
+    wait: Duration,
+) -> bool {
+    let Ok(replies) = ctx
+        .bus()
+        .query::<v1::SceneQuery, v1::MeshUpdate>(
+            topics::SCENE_MESH_BLOCKS,
+            &v1::SceneQuery {},
+            wait,
+        )
+        .await
+    else {
+        return false;
+    };
+    let any = !replies.is_empty();
+    for u in replies {
+        apply(
+            ctx,
+            shared,
+            summary,
+            topics::SCENE_MESH_BLOCKS,
+            ViewInput::MeshBlocks(u),
+            None,
+        );
+    }
+    any
 }
 
 fn apply(

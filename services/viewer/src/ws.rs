@@ -65,8 +65,8 @@ struct Client {
     dropped: AtomicU64,
 }
 
-/// The current message of a channel, for a client that subscribes to it.
-pub type Snapshot = Box<dyn Fn(Channel) -> Option<Emitted> + Send + Sync>;
+/// The current messages of a channel, for a client that subscribes to it.
+pub type Snapshot = Box<dyn Fn(Channel) -> Vec<Emitted> + Send + Sync>;
 
 /// What every client task and the publisher share.
 pub struct Hub {
@@ -189,7 +189,7 @@ impl Hub {
         lock(&c.subscriptions).insert(channel, subscription);
         // After the subscription is in place: anything published from now on reaches the client
         // too, and the snapshot is at least as new as anything published before.
-        if let Some(m) = (self.snapshot)(channel) {
+        for m in (self.snapshot)(channel) {
             self.enqueue(
                 c,
                 Queued {

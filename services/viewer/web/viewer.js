@@ -101,6 +101,7 @@ const S = {
   bin: {},                   // binary resources: {have: version, busy: bool}
   boxes: [], gt: [], traj: [], frustum: null,
   meshBounds: null, pointBounds: null,
+  meshVer: 0,                // mesh version the blocks held are at (api/mesh/blocks?since=)
   imageVer: undefined,
   tables: {},                // JSON of the last rendered table contents, to skip redundant rebuilds
 };
@@ -159,7 +160,7 @@ function initGL(cv) {
       // line/point drawables: interleaved xyz rgb, stride 24 bytes
       d: { grid: lineBuf(gl), axes: lineBuf(gl), boxes: lineBuf(gl), gt: lineBuf(gl), traj: lineBuf(gl),
         frustum: lineBuf(gl), points: lineBuf(gl) },
-      meshD: { vbuf: gl.createBuffer(), ibuf: gl.createBuffer(), count: 0, type: 0 },
+      blocks: new Map(),       // surface block "x,y,z" -> { vbuf, ibuf, count, type, lo }
       gridKey: '',
     };
     cv.addEventListener('webglcontextlost', (e) => {
@@ -256,8 +257,7 @@ function render() {
   const mvp = viewProj();
 
   // mesh first, pushed back slightly so wireframes on its surface stay visible
-  const m = R.meshD;
-  if (show.mesh && m.count) {
+  if (show.mesh && R.blocks.size) {
     const p = R.mesh;
     gl.useProgram(p.p);
     gl.uniformMatrix4fv(p.uMvp, false, mvp);
@@ -267,16 +267,18 @@ function render() {
     gl.uniform1f(p.uCut, show.cutaway ? 1 : 0);
     gl.enable(gl.POLYGON_OFFSET_FILL);
     gl.polygonOffset(1, 1);
-    gl.bindBuffer(gl.ARRAY_BUFFER, m.vbuf);
     gl.enableVertexAttribArray(p.aPos);
     gl.enableVertexAttribArray(p.aNrm);
-    gl.vertexAttribPointer(p.aPos, 3, gl.FLOAT, false, 24, 0);
-    gl.vertexAttribPointer(p.aNrm, 3, gl.FLOAT, false, 24, 12);
-    if (m.type) {
-      gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, m.ibuf);
-      gl.drawElements(gl.TRIANGLES, m.count, m.type, 0);
-    } else {
-      gl.drawArrays(gl.TRIANGLES, 0, m.count);
+    for (const m of R.blocks.values()) {
+      gl.bindBuffer(gl.ARRAY_BUFFER, m.vbuf);
+      gl.vertexAttribPointer(p.aPos, 3, gl.FLOAT, false, 24, 0);
+      gl.vertexAttribPointer(p.aNrm, 3, gl.FLOAT, false, 24, 12);
+      if (m.type) {
+        gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, m.ibuf);
+        gl.drawElements(gl.TRIANGLES, m.count, m.type, 0);
+      } else {
+        gl.drawArrays(gl.TRIANGLES, 0, m.count);
+      }
     }
     gl.disable(gl.POLYGON_OFFSET_FILL);
     gl.disableVertexAttribArray(p.aPos);
@@ -384,20 +386,48 @@ function sceneBounds() {
   return b;
 }
 
-// mesh: u32 vertex_count, u32 triangle_count, f32 positions[vc*3], f32 normals[vc*3], u32 indices[tc*3]
-function setMesh(buf) {
+// mesh blocks (api/mesh/blocks?since=V): u32 flags (bit 0: drop every block first), u32 version,
+// u32 block count, then per block i32 x, y, z, u32 vertex_count, u32 triangle_count,
+// f32 positions[vc*3], f32 normals[vc*3], u32 indices[tc*3]; a block without vertices is removed
+function setMeshBlocks(buf) {
   const dv = new DataView(buf);
-  if (buf.byteLength < 8) throw new Error('mesh payload too short');
-  const vc = dv.getUint32(0, true), tc = dv.getUint32(4, true);
-  if (buf.byteLength < 8 + vc * 24 + tc * 12) throw new Error(`mesh payload truncated (${vc} v, ${tc} t)`);
-  const pos = new Float32Array(buf, 8, vc * 3), nrm = new Float32Array(buf, 8 + vc * 12, vc * 3);
-  const idx = new Uint32Array(buf, 8 + vc * 24, tc * 3);
-  for (let i = 0; i < idx.length; i++) if (idx[i] >= vc) throw new Error('mesh index out of range');
+  if (buf.byteLength < 12) throw new Error('mesh blocks payload too short');
+  const flags = dv.getUint32(0, true), ver = dv.getUint32(4, true), n = dv.getUint32(8, true);
+  const parsed = [];
+  let off = 12;
+  for (let b = 0; b < n; b++) {
+    if (off + 20 > buf.byteLength) throw new Error(`mesh blocks payload truncated at block ${b}`);
+    const key = `${dv.getInt32(off, true)},${dv.getInt32(off + 4, true)},${dv.getInt32(off + 8, true)}`;
+    const vc = dv.getUint32(off + 12, true), tc = dv.getUint32(off + 16, true);
+    off += 20;
+    if (off + vc * 24 + tc * 12 > buf.byteLength) throw new Error(`mesh block ${key} truncated (${vc} v, ${tc} t)`);
+    const pos = new Float32Array(buf, off, vc * 3), nrm = new Float32Array(buf, off + vc * 12, vc * 3);
+    const idx = new Uint32Array(buf, off + vc * 24, tc * 3);
+    for (let i = 0; i < idx.length; i++) if (idx[i] >= vc) throw new Error(`mesh block ${key}: index out of range`);
+    off += vc * 24 + tc * 12;
+    parsed.push({ key, pos, nrm, idx, vc });
+  }
+  S.meshVer = ver;
+  if (!R) return;
+  const gl = R.gl;
+  const drop = (m) => { gl.deleteBuffer(m.vbuf); gl.deleteBuffer(m.ibuf); };
+  if (flags & 1) { for (const m of R.blocks.values()) drop(m); R.blocks.clear(); }
+  for (const b of parsed) {
+    const old = R.blocks.get(b.key);
+    if (old) { drop(old); R.blocks.delete(b.key); }
+    if (b.vc && b.idx.length) R.blocks.set(b.key, uploadMesh(gl, b.pos, b.nrm, b.idx, b.vc));
+  }
+  let lo = null;
+  for (const m of R.blocks.values()) lo = boundsOf([m.lo.min, m.lo.max], lo);
+  S.meshBounds = lo;
+  dirty = true;
+}
+
+// One block's GL buffers: interleaved pos|normal, indexed where the indices fit.
+function uploadMesh(gl, pos, nrm, idx, vc) {
   let lo = null;
   for (let i = 0; i < vc; i++) lo = boundsOf([[pos[3 * i], pos[3 * i + 1], pos[3 * i + 2]]], lo);
-  S.meshBounds = lo;
-  if (!R) return;
-  const gl = R.gl, m = R.meshD;
+  const m = { vbuf: gl.createBuffer(), ibuf: gl.createBuffer(), count: idx.length, type: 0, lo };
   const inter = (src, n) => { // interleave the chosen vertices as pos|normal
     const out = new Float32Array(n * 6);
     for (let j = 0; j < n; j++) {
@@ -416,10 +446,8 @@ function setMesh(buf) {
     m.type = small ? gl.UNSIGNED_SHORT : gl.UNSIGNED_INT;
   } else { // no OES_element_index_uint: expand to plain triangles for drawArrays
     gl.bufferData(gl.ARRAY_BUFFER, inter(idx, idx.length), gl.STATIC_DRAW);
-    m.type = 0;
   }
-  m.count = idx.length;
-  dirty = true;
+  return m;
 }
 
 // points: u32 count, f32 xyz[count*3]; coloured by z between robust low/high percentiles
@@ -554,7 +582,7 @@ function applyState(js) {
   if (changed('trajectory') || frKey !== S.ver.frustum) { setTrajectory(js.trajectory, js.frustum); geom = true; }
   if (geom) updateGrid();
   S.ver = { ...v, frustum: frKey };
-  fetchBinary('mesh', v.mesh, 'api/mesh', setMesh);
+  fetchBinary('mesh', v.mesh, `api/mesh/blocks?since=${S.meshVer}`, setMeshBlocks);
   fetchBinary('points', v.points, 'api/points', setPoints);
   updateImage(v.image);
   updatePanel(st, S.boxes, S.gt);
