@@ -1010,7 +1010,10 @@ mod tests {
         let opts = WriterOptions::default()
             .with_chunk_size(64 << 10)
             .with_compression(Compression::None);
-        let mut w = quota_writer(&path, 300 << 10, opts);
+        // The quota falls late in the fifth chunk (chunks of seven 10 kB messages), so the part
+        // of it that is cut off frees more room than the summary section needs (the schemas in it
+        // carry the whole egovox.v1 descriptor set).
+        let mut w = quota_writer(&path, 340 << 10, opts);
         let mut accepted = 0u64;
         let err = loop {
             match w.write(

@@ -15,6 +15,7 @@ pub mod grid;
 pub mod mcubes;
 pub mod mesh;
 pub mod occupancy;
+mod simplify;
 pub mod synth;
 pub mod tracker;
 pub mod tsdf;

@@ -275,6 +275,32 @@ impl BlockMesh {
     pub fn memory_bytes(&self) -> usize {
         self.vertices.capacity() * 12 + self.triangles.capacity() * 12 + self.edges.capacity() * 16
     }
+
+    /// The block's surface with fewer triangles for display (vertices and triangles): half-edge
+    /// collapses whose quadric error stays under `max_error_m` (see `simplify`). The vertices on
+    /// the faces of block `key` (shared with the neighbouring blocks) and on open borders stay,
+    /// so simplified blocks meet without cracks. `max_error_m` <= 0 returns the surface as is.
+    pub fn simplified(&self, key: BlockKey, max_error_m: f64) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
+        if max_error_m <= 0.0 || self.triangles.is_empty() {
+            return (self.vertices.clone(), self.triangles.clone());
+        }
+        let mut locked: Vec<bool> = self.edges.iter().map(|e| on_block_face(key, e)).collect();
+        // Open borders (an edge of one triangle only, where the neighbouring cube is unusable).
+        let mut uses: HashMap<(u32, u32), u32, IntBuildHasher> = HashMap::default();
+        for t in &self.triangles {
+            for k in 0..3 {
+                let (a, b) = (t[k], t[(k + 1) % 3]);
+                *uses.entry((a.min(b), a.max(b))).or_default() += 1;
+            }
+        }
+        for ((a, b), n) in uses {
+            if n != 2 {
+                locked[a as usize] = true;
+                locked[b as usize] = true;
+            }
+        }
+        crate::simplify::simplify(&self.vertices, &self.triangles, &locked, max_error_m)
+    }
 }
 
 /// Reusable buffers of one block extraction.
@@ -830,5 +856,59 @@ mod tests {
         assert!(!gone.is_empty());
         assert_eq!(mesher.blocks().count(), 0);
         assert_eq!(mesher.num_triangles(), 0);
+    }
+
+    #[test]
+    fn simplified_blocks_stay_closed_and_on_the_surface() {
+        // A large sphere: nearly flat inside each block.
+        let (n, h) = (48, 0.04);
+        let (r, c) = (0.8, 0.96);
+        let g = sphere_grid(n, h, r, c);
+        let p = McParams {
+            iso: 0.0,
+            min_weight: 0.0,
+            inside: Inside::Below,
+        };
+        let mut mesher = IncrementalMesher::new(p);
+        mesher.mark_changed(g.sorted_keys());
+        mesher.update(&g);
+        let full = mesher.mesh();
+        let mut joined = Mesh::default();
+        let mut welder_map: HashMap<[u32; 3], u32> = HashMap::new();
+        for (key, b) in mesher.blocks() {
+            let (v, t) = b.simplified(*key, 0.004);
+            assert!(t.len() <= b.triangles.len());
+            // Weld by position: the face vertices of neighbouring blocks are the same bits.
+            let idx: Vec<u32> = v
+                .iter()
+                .map(|x| {
+                    let bits = x.map(f32::to_bits);
+                    *welder_map.entry(bits).or_insert_with(|| {
+                        joined.vertices.push(*x);
+                        joined.vertices.len() as u32 - 1
+                    })
+                })
+                .collect();
+            joined
+                .triangles
+                .extend(t.iter().map(|t| t.map(|i| idx[i as usize])));
+        }
+        assert!(
+            joined.triangles.len() * 2 < full.triangles.len(),
+            "{} of {} triangles",
+            joined.triangles.len(),
+            full.triangles.len()
+        );
+        assert!(
+            joined.is_watertight(),
+            "no cracks between simplified blocks"
+        );
+        assert!((joined.volume() / full.volume() - 1.0).abs() < 0.01);
+        let worst = joined
+            .vertices
+            .iter()
+            .map(|v| ((Vector3::from(*v).cast::<f64>() - Vector3::repeat(c)).norm() - r).abs())
+            .fold(0.0, f64::max);
+        assert!(worst < 0.1 * h, "vertices stay on the surface: {worst}");
     }
 }

@@ -580,6 +580,7 @@ async fn run_sequence(
             SurfaceArg::Occupancy
         },
         occupancy_node: false,
+        mesh_simplify_m: egovox_fuser::DEFAULT_SIMPLIFY_M,
         surface_distance: args.surface_distance,
         no_model: variant.no_model,
         model: args.model.clone(),

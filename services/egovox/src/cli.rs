@@ -350,6 +350,10 @@ pub struct FuserArgs {
     /// Largest scene/mesh/blocks message (bytes); bigger updates go in several.
     #[arg(long, default_value_t = egovox_fuser::DEFAULT_MAX_MESSAGE_BYTES)]
     pub max_mesh_message_bytes: usize,
+    /// Error bound (m) of the display simplification of the blocks sent; 0 sends them as
+    /// extracted (scene/mesh at the end is never simplified).
+    #[arg(long, default_value_t = egovox_fuser::DEFAULT_SIMPLIFY_M)]
+    pub mesh_simplify_m: f64,
     /// Write the final mesh as binary PLY here.
     #[arg(long)]
     pub out_ply: Option<PathBuf>,
@@ -575,6 +579,10 @@ pub struct PipelineArgs {
     /// publishes pred/occupancy itself.
     #[arg(long)]
     pub occupancy_node: bool,
+    /// Error bound (m) of the display simplification of the fused surface's blocks sent to
+    /// viewers and recorded; 0 sends them as extracted (the final mesh is never simplified).
+    #[arg(long, default_value_t = egovox_fuser::DEFAULT_SIMPLIFY_M)]
+    pub mesh_simplify_m: f64,
     /// Sample-to-mesh distance of the surface metrics: `exact` or `efm3d` (efm3d eval.py's
     /// approximation, for tables beside efm3d's own).
     #[arg(long, default_value = "exact")]

@@ -464,6 +464,7 @@ async fn start_nodes(
                 source: egovox_fuser::SurfaceSource::Occupancy,
                 stop_on_eos: true,
                 upstream: Some(upstream.into()),
+                simplify_m: args.mesh_simplify_m,
                 ..Default::default()
             };
             sinks.push("fuser".to_string());
@@ -474,6 +475,7 @@ async fn start_nodes(
             let cfg = egovox_fuser::FuserConfig {
                 source: egovox_fuser::SurfaceSource::GtDepth,
                 stop_on_eos: true,
+                simplify_m: args.mesh_simplify_m,
                 ..Default::default()
             };
             sinks.push("fuser".to_string());
@@ -776,7 +778,7 @@ fn write_surface(
         .with_context(|| format!("cannot write {}", path.display()))?;
     say!(
         quiet,
-        "  surface ({}): {} inputs fused, {} rejected; mesh {} vertices, {} triangles, {:.1} m^2; grid {:.1} MB; {} block updates in {} messages, {:.1} MB, largest {:.2} MB (whole mesh {:.1} MB); written to {}",
+        "  surface ({}): {} inputs fused, {} rejected; mesh {} vertices, {} triangles, {:.1} m^2; grid {:.1} MB; {} block updates in {} messages, {:.1} MB, largest {:.2} MB, {} of {} triangles after simplification (whole mesh {:.1} MB); written to {}",
         match args.surface {
             SurfaceArg::Occupancy => "occupancy fusion",
             _ => "GT-depth TSDF",
@@ -791,6 +793,8 @@ fn write_surface(
         f.mesh_messages,
         f.mesh_bytes as f64 / 1e6,
         f.max_mesh_message_bytes as f64 / 1e6,
+        f.triangles_sent,
+        f.triangles_extracted,
         f.full_mesh_bytes as f64 / 1e6,
         path.display()
     );

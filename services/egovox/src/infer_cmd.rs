@@ -185,6 +185,7 @@ pub async fn run(args: InferArgs) -> anyhow::Result<()> {
         no_record: false,
         surface: args.surface,
         occupancy_node: false,
+        mesh_simplify_m: egovox_fuser::DEFAULT_SIMPLIFY_M,
         surface_distance: args.surface_distance,
         no_model: false,
         model: args.model,

@@ -402,6 +402,7 @@ async fn run_node(node: NodeCommand) -> anyhow::Result<()> {
                 },
                 mesh_every: a.mesh_every,
                 max_message_bytes: a.max_mesh_message_bytes,
+                simplify_m: a.mesh_simplify_m,
                 stop_on_eos: a.stop_on_eos,
                 upstream: a.follow.clone(),
             };

@@ -262,6 +262,7 @@ async fn record_run(args: &TuneTrackerArgs, scene: &Path, stride: f64) -> anyhow
             no_record: false,
             surface: SurfaceArg::None,
             occupancy_node: false,
+            mesh_simplify_m: egovox_fuser::DEFAULT_SIMPLIFY_M,
             surface_distance: Default::default(),
             no_model: false,
             model: args.model.clone(),

@@ -23,6 +23,7 @@ use egovox_scene::{
     BLOCK_SIDE, BlockKey, DepthKind, IncrementalMesher, Mesh, OccupancyConfig, OccupancyFusion,
     TsdfConfig, TsdfFusion,
 };
+use rayon::prelude::*;
 
 /// What the fuser fuses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -55,6 +56,10 @@ pub struct FuserConfig {
     pub mesh_every: u64,
     /// Largest `scene/mesh/blocks` message (encoded bytes); bigger updates are split.
     pub max_message_bytes: usize,
+    /// Error bound (m) of the display simplification of the blocks sent (flat regions lose the
+    /// marching-cubes density); 0 sends the blocks as extracted. The whole mesh on `scene/mesh`
+    /// is never simplified.
+    pub simplify_m: f64,
     /// Return at the end of the replayed stream.
     pub stop_on_eos: bool,
     /// The node whose relayed clock paces this one (the occupancy node), or the replayer's.
@@ -70,6 +75,7 @@ impl Default for FuserConfig {
             tsdf: TsdfConfig::default(),
             mesh_every: 10,
             max_message_bytes: DEFAULT_MAX_MESSAGE_BYTES,
+            simplify_m: DEFAULT_SIMPLIFY_M,
             stop_on_eos: false,
             upstream: None,
         }
@@ -78,6 +84,8 @@ impl Default for FuserConfig {
 
 /// Default bound of a `scene/mesh/blocks` message: 1 MiB.
 pub const DEFAULT_MAX_MESSAGE_BYTES: usize = 1 << 20;
+/// Default error bound of the blocks' display simplification: 1 cm (a quarter of a 4 cm voxel).
+pub const DEFAULT_SIMPLIFY_M: f64 = 0.01;
 
 /// What the fuser did, returned when it stops.
 #[derive(Debug, Clone, Default)]
@@ -92,6 +100,9 @@ pub struct FuserSummary {
     pub max_mesh_message_bytes: u64,
     /// Blocks sent over all updates (replaced or removed).
     pub blocks_sent: u64,
+    /// Triangles extracted in the blocks sent, and sent after simplification.
+    pub triangles_extracted: u64,
+    pub triangles_sent: u64,
     /// Bytes of the whole mesh on `scene/mesh` at the end.
     pub full_mesh_bytes: u64,
     /// Global grid memory at the end (bytes).
@@ -275,6 +286,7 @@ pub async fn run(ctx: NodeContext, cfg: FuserConfig) -> anyhow::Result<FuserSumm
         mesher: fusion.mesher(),
         block_m: fusion.block_m(),
         max_bytes: cfg.max_message_bytes.max(1),
+        simplify_m: cfg.simplify_m,
     };
 
     let mut summary = FuserSummary::default();
@@ -370,6 +382,7 @@ struct MeshOutput {
     mesher: IncrementalMesher,
     block_m: f64,
     max_bytes: usize,
+    simplify_m: f64,
 }
 
 impl MeshOutput {
@@ -386,43 +399,62 @@ impl MeshOutput {
             return Ok(());
         }
         summary.meshes_published += 1;
-        let blocks: Vec<v1::MeshBlock> = changed
-            .iter()
+        let mesher = &self.mesher;
+        let simplify_m = self.simplify_m;
+        let blocks: Vec<(v1::MeshBlock, usize)> = changed
+            .par_iter()
             .map(|k| {
                 let key = [k.x, k.y, k.z];
-                match self.mesher.block(k) {
+                match mesher.block(k) {
                     Some(b) => {
-                        block_message(key, b.vertices.as_flattened(), b.triangles.as_flattened())
+                        let (v, t) = b.simplified(*k, simplify_m);
+                        let msg = block_message(key, v.as_flattened(), t.as_flattened());
+                        (msg, b.triangles.len())
                     }
-                    None => block_message(key, &[], &[]),
+                    None => (block_message(key, &[], &[]), 0),
                 }
             })
             .collect();
+        summary.triangles_extracted += blocks.iter().map(|(_, n)| *n as u64).sum::<u64>();
+        summary.triangles_sent += blocks
+            .iter()
+            .map(|(b, _)| b.indices.len() as u64 / 3)
+            .sum::<u64>();
+        let blocks: Vec<v1::MeshBlock> = blocks.into_iter().map(|(b, _)| b).collect();
         let header = v1::Header {
             stamp_ns,
             seq: summary.meshes_published,
             recording_id: String::new(),
         };
-        let info = UpdateInfo {
-            header: Some(header),
+        // The surface as sent, for the queryables and the totals of the messages.
+        let whole = v1::MeshUpdate {
+            header: Some(header.clone()),
+            blocks,
             source: self.label.to_string(),
-            block_m: self.block_m,
             update: summary.meshes_published,
+            parts: 1,
             full: first,
-            total_blocks: self.mesher.blocks().count() as u64,
-            total_triangles: self.mesher.num_triangles() as u64,
+            ..Default::default()
         };
-        let parts = split_update(blocks, &info, self.max_bytes);
-        {
+        let info = {
             let mut sent = self.sent.lock().unwrap_or_else(|e| e.into_inner());
-            for p in &parts {
-                sent.set
-                    .apply(p)
-                    .map_err(|e| anyhow::anyhow!("own mesh update: {e}"))?;
-            }
+            sent.set
+                .apply(&whole)
+                .map_err(|e| anyhow::anyhow!("own mesh update: {e}"))?;
+            let info = UpdateInfo {
+                header: Some(header),
+                source: whole.source.clone(),
+                block_m: self.block_m,
+                update: summary.meshes_published,
+                full: first,
+                total_blocks: sent.set.len() as u64,
+                total_triangles: sent.set.num_triangles() as u64,
+            };
             sent.header.clone_from(&info.header);
-            sent.info = info;
-        }
+            sent.info = info.clone();
+            info
+        };
+        let parts = split_update(whole.blocks, &info, self.max_bytes);
         summary.blocks_sent += changed.len() as u64;
         for p in &parts {
             let n = p.encoded_len() as u64;

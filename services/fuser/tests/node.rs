@@ -73,6 +73,8 @@ async fn gt_depth_frames_fuse_into_the_room_surface() {
         source: SurfaceSource::GtDepth,
         mesh_every: 4,
         max_message_bytes: bound,
+        // The blocks as extracted, to compare with the whole mesh.
+        simplify_m: 0.0,
         stop_on_eos: true,
         ..FuserConfig::default()
     };
@@ -230,4 +232,13 @@ async fn occupancy_volumes_fuse_and_the_queryable_serves_the_mesh() {
     assert_eq!((summary.fused, summary.rejected), (9, 1));
     let err = mean_error(&room, &summary);
     assert!(err < 0.05, "mean vertex error {err} m");
+    // The room's flat walls go out with far fewer triangles than marching cubes made; the whole
+    // mesh at the end keeps them all.
+    assert!(
+        summary.triangles_sent * 2 < summary.triangles_extracted,
+        "{} of {} triangles sent",
+        summary.triangles_sent,
+        summary.triangles_extracted
+    );
+    assert!(set.num_triangles() < summary.mesh.triangles.len());
 }
