@@ -29,23 +29,28 @@ impl SurfaceBlock {
     }
 }
 
-/// Why a block was refused.
-pub fn check_block(b: &v1::MeshBlock) -> Result<(), String> {
-    let at = || format!("mesh block ({}, {}, {})", b.x, b.y, b.z);
-    if !b.vertices.len().is_multiple_of(3) {
-        return Err(format!("{}: {} vertex coordinates", at(), b.vertices.len()));
+/// Why a triangle list (x,y,z per vertex, three indices per triangle) is unusable, or Ok.
+pub fn check_triangles(vertices: &[f32], indices: &[u32]) -> Result<(), String> {
+    if !vertices.len().is_multiple_of(3) {
+        return Err(format!("with {} vertex coordinates", vertices.len()));
     }
-    if !b.indices.len().is_multiple_of(3) {
-        return Err(format!("{}: {} indices", at(), b.indices.len()));
+    if !indices.len().is_multiple_of(3) {
+        return Err(format!("with {} indices", indices.len()));
     }
-    let nv = (b.vertices.len() / 3) as u32;
-    if let Some(i) = b.indices.iter().find(|&&i| i >= nv) {
-        return Err(format!("{}: index {i} >= {nv} vertices", at()));
+    let nv = (vertices.len() / 3) as u32;
+    if let Some(i) = indices.iter().find(|&&i| i >= nv) {
+        return Err(format!("index {i} >= {nv} vertices"));
     }
-    if b.vertices.iter().any(|v| !v.is_finite()) {
-        return Err(format!("{}: non-finite vertices", at()));
+    if vertices.iter().any(|v| !v.is_finite()) {
+        return Err("with non-finite vertices".into());
     }
     Ok(())
+}
+
+/// Why a block was refused.
+pub fn check_block(b: &v1::MeshBlock) -> Result<(), String> {
+    check_triangles(&b.vertices, &b.indices)
+        .map_err(|why| format!("mesh block ({}, {}, {}): {why}", b.x, b.y, b.z))
 }
 
 /// The surface as the receivers of `scene/mesh/blocks` hold it.

@@ -184,48 +184,27 @@ pub(crate) fn simplify(
             break;
         }
     }
-    // Compact.
-    let mut remap = vec![u32::MAX; nv];
-    let mut out_v = Vec::new();
-    let mut out_t = Vec::new();
-    for (ti, t) in tris.iter().enumerate() {
-        if !alive[ti] {
-            continue;
+    // Compact: the vertices still used, in their original order.
+    let mut index = vec![u32::MAX; nv];
+    for (t, _) in tris.iter().zip(&alive).filter(|(_, a)| **a) {
+        for &x in t {
+            index[x as usize] = 0;
         }
-        out_t.push(t.map(|x| {
-            let r = &mut remap[x as usize];
-            if *r == u32::MAX {
-                *r = out_v.len() as u32;
-                out_v.push(vertices[x as usize]);
-            }
-            *r
-        }));
     }
-    // Keep the kept vertices in their original order (deterministic, and cheap to compare).
-    let mut order: Vec<u32> = (0..nv as u32)
-        .filter(|&x| remap[x as usize] != u32::MAX)
-        .collect();
-    order.sort_unstable();
-    let mut final_index = vec![u32::MAX; nv];
-    let mut final_v = Vec::with_capacity(order.len());
-    for (k, &x) in order.iter().enumerate() {
-        final_index[x as usize] = k as u32;
-        final_v.push(vertices[x as usize]);
-    }
-    let inv: Vec<u32> = {
-        let mut inv = vec![0u32; out_v.len()];
-        for x in 0..nv {
-            if remap[x] != u32::MAX {
-                inv[remap[x] as usize] = final_index[x];
-            }
+    let mut kept = Vec::new();
+    for (x, slot) in index.iter_mut().enumerate() {
+        if *slot == 0 {
+            *slot = kept.len() as u32;
+            kept.push(vertices[x]);
         }
-        inv
-    };
-    let final_t = out_t
-        .into_iter()
-        .map(|t| t.map(|i| inv[i as usize]))
+    }
+    let kept_tris = tris
+        .iter()
+        .zip(&alive)
+        .filter(|(_, a)| **a)
+        .map(|(t, _)| t.map(|x| index[x as usize]))
         .collect();
-    (final_v, final_t)
+    (kept, kept_tris)
 }
 
 /// Whether moving `u` onto `v` keeps a manifold without flipped or degenerate triangles.

@@ -793,19 +793,8 @@ impl SceneView {
 
     /// A whole mesh: kept unless block updates drive the surface (then ignored, Ok(false)).
     fn apply_mesh(&mut self, m: &v1::Mesh) -> Result<bool, String> {
-        if !m.vertices.len().is_multiple_of(3) {
-            return Err(format!("mesh with {} vertex coordinates", m.vertices.len()));
-        }
-        if !m.indices.len().is_multiple_of(3) {
-            return Err(format!("mesh with {} indices", m.indices.len()));
-        }
-        let nv = (m.vertices.len() / 3) as u32;
-        if let Some(i) = m.indices.iter().find(|&&i| i >= nv) {
-            return Err(format!("mesh index {i} >= {nv} vertices"));
-        }
-        if m.vertices.iter().any(|v| !v.is_finite()) {
-            return Err("mesh with non-finite vertices".into());
-        }
+        egovox_proto::mesh::check_triangles(&m.vertices, &m.indices)
+            .map_err(|why| format!("mesh {why}"))?;
         if self.surface.from_blocks {
             return Ok(false);
         }

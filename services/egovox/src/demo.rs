@@ -357,6 +357,12 @@ async fn start_nodes(
     out_dir: &Path,
     record_topics: Vec<String>,
 ) -> anyhow::Result<Nodes> {
+    // The fuser's settings are refused before any node starts.
+    egovox_fuser::FuserConfig {
+        simplify_m: args.mesh_simplify_m,
+        ..Default::default()
+    }
+    .check()?;
     let node = |name: &'static str| NodeContext::new(bus, name, args.pace, shutdown.clone());
     let (model_config, weights) = (args.model.config_path(), args.model.weights_path());
     let mut sinks = Vec::new();

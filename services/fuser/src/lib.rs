@@ -82,6 +82,22 @@ impl Default for FuserConfig {
     }
 }
 
+impl FuserConfig {
+    /// Refuses settings the fuser cannot run with, naming the setting.
+    pub fn check(&self) -> anyhow::Result<()> {
+        if !(self.simplify_m.is_finite() && self.simplify_m >= 0.0) {
+            anyhow::bail!(
+                "fuser simplify_m (--mesh-simplify-m) must be a distance >= 0 in metres, got {}",
+                self.simplify_m
+            );
+        }
+        if self.max_message_bytes == 0 {
+            anyhow::bail!("fuser max_message_bytes (--max-mesh-message-bytes) must be > 0");
+        }
+        Ok(())
+    }
+}
+
 /// Default bound of a `scene/mesh/blocks` message: 1 MiB.
 pub const DEFAULT_MAX_MESSAGE_BYTES: usize = 1 << 20;
 /// Default error bound of the blocks' display simplification: 1 cm (a quarter of a 4 cm voxel).
@@ -230,6 +246,7 @@ fn fuse_depth(fusion: &mut TsdfFusion, frame: &v1::DepthFrame) -> Result<(), Str
 
 /// Runs the fuser until shutdown (or the end of the stream with `stop_on_eos`).
 pub async fn run(ctx: NodeContext, cfg: FuserConfig) -> anyhow::Result<FuserSummary> {
+    cfg.check()?;
     let mut fusion = match cfg.source {
         SurfaceSource::Occupancy => Fusion::Occupancy(
             OccupancyFusion::new(cfg.occupancy.clone()).context("occupancy fusion settings")?,
@@ -285,7 +302,7 @@ pub async fn run(ctx: NodeContext, cfg: FuserConfig) -> anyhow::Result<FuserSumm
         label,
         mesher: fusion.mesher(),
         block_m: fusion.block_m(),
-        max_bytes: cfg.max_message_bytes.max(1),
+        max_bytes: cfg.max_message_bytes,
         simplify_m: cfg.simplify_m,
     };
 
@@ -347,7 +364,7 @@ impl SentSurface {
         let blocks = self
             .set
             .blocks()
-            .map(|(k, b)| block_message(*k, &b.vertices, &b.indices));
+            .map(|(k, b)| block_message(*k, b.vertices.clone(), b.indices.clone()));
         v1::MeshUpdate {
             header: self.header.clone(),
             blocks: blocks.collect(),
@@ -363,13 +380,13 @@ impl SentSurface {
     }
 }
 
-fn block_message(key: BlockIndex, vertices: &[f32], indices: &[u32]) -> v1::MeshBlock {
+fn block_message(key: BlockIndex, vertices: Vec<f32>, indices: Vec<u32>) -> v1::MeshBlock {
     v1::MeshBlock {
         x: key[0],
         y: key[1],
         z: key[2],
-        vertices: vertices.to_vec(),
-        indices: indices.to_vec(),
+        vertices,
+        indices,
     }
 }
 
@@ -401,26 +418,28 @@ impl MeshOutput {
         summary.meshes_published += 1;
         let mesher = &self.mesher;
         let simplify_m = self.simplify_m;
-        let blocks: Vec<(v1::MeshBlock, usize)> = changed
+        let blocks: Vec<v1::MeshBlock> = changed
             .par_iter()
             .map(|k| {
                 let key = [k.x, k.y, k.z];
                 match mesher.block(k) {
                     Some(b) => {
                         let (v, t) = b.simplified(*k, simplify_m);
-                        let msg = block_message(key, v.as_flattened(), t.as_flattened());
-                        (msg, b.triangles.len())
+                        block_message(key, v.into_flattened(), t.into_flattened())
                     }
-                    None => (block_message(key, &[], &[]), 0),
+                    None => block_message(key, Vec::new(), Vec::new()),
                 }
             })
             .collect();
-        summary.triangles_extracted += blocks.iter().map(|(_, n)| *n as u64).sum::<u64>();
+        summary.triangles_extracted += changed
+            .iter()
+            .filter_map(|k| mesher.block(k))
+            .map(|b| b.triangles.len() as u64)
+            .sum::<u64>();
         summary.triangles_sent += blocks
             .iter()
-            .map(|(b, _)| b.indices.len() as u64 / 3)
+            .map(|b| b.indices.len() as u64 / 3)
             .sum::<u64>();
-        let blocks: Vec<v1::MeshBlock> = blocks.into_iter().map(|(b, _)| b).collect();
         let header = v1::Header {
             stamp_ns,
             seq: summary.meshes_published,
@@ -479,5 +498,29 @@ impl MeshOutput {
         self.mesh_out.put(&msg, log_ns).await?;
         summary.mesh = mesh;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_settings_are_refused_by_name() {
+        assert!(FuserConfig::default().check().is_ok());
+        for bad in [-0.01, f64::NAN, f64::INFINITY] {
+            let cfg = FuserConfig {
+                simplify_m: bad,
+                ..FuserConfig::default()
+            };
+            let e = cfg.check().unwrap_err().to_string();
+            assert!(e.contains("--mesh-simplify-m"), "{e}");
+        }
+        let cfg = FuserConfig {
+            max_message_bytes: 0,
+            ..FuserConfig::default()
+        };
+        let e = cfg.check().unwrap_err().to_string();
+        assert!(e.contains("--max-mesh-message-bytes"), "{e}");
     }
 }
